@@ -1,0 +1,1 @@
+"""Plant identification from logged constant-velocity tests (see issue 3)."""

@@ -1,0 +1,1 @@
+"""Gradient tuning, gain sweeps and export of controller gains (see issue 4)."""
