@@ -1,0 +1,255 @@
+"""JSON parameter and gains files, validation, atomic writes, bundled data.
+
+Parameter files are JSON with SI values and named fields::
+
+    {"format": "hydroarc.plant_params", "version": 1,
+     "params": {"A1": 2.027e-3, ..., "payload_kg": 0.0},
+     "std_errors": {"kq1": 1e-10, ...},          # optional (written by identification)
+     "provenance": {...}}                        # optional
+
+Gains files::
+
+    {"format": "hydroarc.gains", "version": 1, "controller": "arc1",
+     "gains": {"kp": 19, "k2s": 19, "k3s": 19, "gamma": [0.01, 0.15, 0, 0, 0, 0], ...}}
+
+Every value is checked on load: a missing, unknown, negative (where the physics forbids it) or
+non-finite field raises :class:`InputError` naming the file and the field.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .params import (
+    N_THETA, NONNEGATIVE_FIELDS, POSITIVE_FIELDS, ArcGains, PidGains, PlantParams,
+)
+
+PARAMS_FORMAT = "hydroarc.plant_params"
+GAINS_FORMAT = "hydroarc.gains"
+
+
+class InputError(ValueError):
+    """Bad user input (a file, a field, a flag). The CLI prints it and exits with code 2."""
+
+    def __init__(self, message: str, path: str | os.PathLike | None = None,
+                 field: str | None = None, line: int | None = None):
+        self.path, self.field, self.line = path, field, line
+        where = ""
+        if path is not None:
+            where = f"{path}"
+            if line is not None:
+                where += f", line {line}"
+            if field is not None:
+                where += f", field '{field}'"
+            where += ": "
+        elif field is not None:
+            where = f"field '{field}': "
+        super().__init__(where + message)
+
+
+# -- bundled data ------------------------------------------------------------------------
+
+def data_dir() -> Path:
+    """The folder with the default parameter/gains files and the bundled logs.
+
+    Installed wheels carry the repository's top-level ``data/`` as ``hydroarc_jax/data``;
+    in a source checkout (editable install, tests) the top-level folder itself is used.
+    """
+    packaged = Path(__file__).resolve().parent / "data"
+    if packaged.is_dir():
+        return packaged
+    return Path(__file__).resolve().parent.parent / "data"
+
+
+def data_path(name: str) -> Path:
+    return data_dir() / name
+
+
+DEFAULT_PARAMS_FILE = "plant_params.json"
+DEFAULT_GAINS_FILES = {"arc1": "gains_arc_paper.json", "arc2": "gains_arc_paper.json",
+                       "pid": "gains_pid.json"}
+
+
+# -- atomic writes -----------------------------------------------------------------------
+
+def write_atomic(path: str | os.PathLike, data: str | bytes) -> None:
+    """Write a file so that readers see either the old content or the whole new one: the
+    data goes to a temporary file in the same folder, is flushed to disk, then renamed."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    mode = "wb" if isinstance(data, bytes) else "w"
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, mode) as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise
+
+
+def to_jsonable(obj: Any):
+    """numpy / jax scalars and arrays to plain Python, for json.dumps."""
+    if isinstance(obj, dict):
+        return {k: to_jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [to_jsonable(v) for v in obj]
+    if hasattr(obj, "tolist"):
+        return obj.tolist()
+    return obj
+
+
+def dumps(obj) -> str:
+    # repr-exact floats: json writes the shortest string that round-trips a float64.
+    return json.dumps(to_jsonable(obj), indent=2, allow_nan=False) + "\n"
+
+
+# -- reading -----------------------------------------------------------------------------
+
+def _read_json(path) -> dict:
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise InputError("file not found", path) from None
+    except OSError as e:
+        raise InputError(f"cannot read: {e.strerror}", path) from None
+    try:
+        doc = json.loads(text)
+    except json.JSONDecodeError as e:
+        raise InputError(f"not valid JSON: {e.msg} (column {e.colno})", path, line=e.lineno) from None
+    if not isinstance(doc, dict):
+        raise InputError("expected a JSON object at the top level", path)
+    return doc
+
+
+def _number(value, path, field) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise InputError(f"expected a number, got {value!r}", path, field)
+    if not math.isfinite(value):
+        raise InputError(f"value {value!r} is not finite", path, field)
+    return float(value)
+
+
+def params_from_dict(values: dict, path="<dict>") -> PlantParams:
+    """Validate a {field: value} mapping into PlantParams (every field required)."""
+    known = PlantParams._fields
+    unknown = sorted(set(values) - set(known))
+    if unknown:
+        raise InputError(f"unknown field(s) {unknown}; valid fields: {', '.join(known)}", path, unknown[0])
+    out = {}
+    for name in known:
+        if name not in values:
+            raise InputError("missing (every plant parameter must be given)", path, name)
+        v = _number(values[name], path, name)
+        if name in POSITIVE_FIELDS and not v > 0:
+            raise InputError(f"must be > 0, got {v!r}", path, name)
+        if name in NONNEGATIVE_FIELDS and v < 0:
+            raise InputError(f"must be >= 0, got {v!r}", path, name)
+        out[name] = v
+    if out["Ps"] <= out["Pr"]:
+        raise InputError("supply pressure Ps must exceed return pressure Pr", path, "Ps")
+    return PlantParams(**out)
+
+
+def load_params(path=None) -> PlantParams:
+    """Load a plant parameter file; ``None`` loads the bundled defaults (the paper's plant)."""
+    path = Path(path) if path is not None else data_path(DEFAULT_PARAMS_FILE)
+    doc = _read_json(path)
+    if "params" not in doc or not isinstance(doc["params"], dict):
+        raise InputError("missing the 'params' object", path, "params")
+    return params_from_dict(doc["params"], path)
+
+
+def params_document(params: PlantParams, **extra) -> dict:
+    doc = {"format": PARAMS_FORMAT, "version": 1, "units": "SI",
+           "params": {k: float(v) for k, v in params._asdict().items()}}
+    doc.update(extra)
+    return doc
+
+
+def save_params(path, params: PlantParams, **extra) -> None:
+    write_atomic(path, dumps(params_document(params, **extra)))
+
+
+_ARC_VECTORS = ("gamma", "theta0", "theta_min", "theta_max")
+_ARC_POSITIVE = ("kp", "k2s", "k3s", "w2", "w3", "wf")
+
+
+def gains_from_dict(controller: str, values: dict, path="<dict>"):
+    """Validate a gains mapping for ``controller`` ('arc1', 'arc2' or 'pid')."""
+    cls = PidGains if controller == "pid" else ArcGains
+    known = cls._fields
+    unknown = sorted(set(values) - set(known))
+    if unknown:
+        raise InputError(f"unknown gain(s) {unknown}; valid for {controller}: {', '.join(known)}",
+                         path, unknown[0])
+    out = {}
+    for name in known:
+        if name not in values:
+            raise InputError("missing", path, name)
+        if cls is ArcGains and name in _ARC_VECTORS:
+            vec = values[name]
+            if not isinstance(vec, list) or len(vec) != N_THETA:
+                raise InputError(f"expected a list of {N_THETA} numbers", path, name)
+            out[name] = tuple(_number(v, path, f"{name}[{i}]") for i, v in enumerate(vec))
+            if name == "gamma" and min(out[name]) < 0:
+                raise InputError("adaptation rates must be >= 0", path, name)
+        else:
+            v = _number(values[name], path, name)
+            if cls is ArcGains and name in _ARC_POSITIVE and not v > 0:
+                raise InputError(f"must be > 0, got {v!r}", path, name)
+            if cls is PidGains and v < 0:
+                raise InputError(f"must be >= 0, got {v!r}", path, name)
+            out[name] = v
+    if cls is PidGains and not out["wf"] > 0:
+        raise InputError("must be > 0", path, "wf")
+    g = cls(**out)
+    if cls is ArcGains:
+        lo, hi, t0 = np.array(g.theta_min), np.array(g.theta_max), np.array(g.theta0)
+        for i in range(N_THETA):
+            if not lo[i] <= t0[i] <= hi[i]:
+                raise InputError(f"theta0[{i}] = {t0[i]} is outside [theta_min, theta_max] = "
+                                 f"[{lo[i]}, {hi[i]}]", path, "theta0")
+        if lo[0] <= 0 or lo[2] <= 0:
+            raise InputError("theta_min[0] and theta_min[2] must be > 0 (they divide)", path, "theta_min")
+    return g
+
+
+def load_gains(path=None, controller: str = "arc1"):
+    """Load a gains file. Returns (controller name, gains, document). ``None`` loads the
+    bundled default for ``controller`` (the paper's ARC set, the classical PID set)."""
+    path = Path(path) if path is not None else data_path(DEFAULT_GAINS_FILES[controller])
+    doc = _read_json(path)
+    name = doc.get("controller", controller)
+    if name not in ("arc1", "arc2", "pid"):
+        raise InputError(f"unknown controller {name!r}; valid: arc1, arc2, pid", path, "controller")
+    if name != controller and {name, controller} != {"arc1", "arc2"}:
+        raise InputError(f"gains are for {name!r}, not for {controller!r}", path, "controller")
+    if "gains" not in doc or not isinstance(doc["gains"], dict):
+        raise InputError("missing the 'gains' object", path, "gains")
+    return name, gains_from_dict(controller, doc["gains"], path), doc
+
+
+def gains_document(controller: str, gains, **extra) -> dict:
+    values = {k: (list(map(float, np.atleast_1d(v))) if np.ndim(v) else float(v))
+              for k, v in gains._asdict().items()}
+    doc = {"format": GAINS_FORMAT, "version": 1, "controller": controller, "gains": values}
+    doc.update(extra)
+    return doc
+
+
+def save_gains(path, controller: str, gains, **extra) -> None:
+    write_atomic(path, dumps(gains_document(controller, gains, **extra)))

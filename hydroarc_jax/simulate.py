@@ -1,0 +1,115 @@
+"""High-level simulation API: one experiment, or a vmapped batch of scenarios.
+
+These are the functions the CLI's ``simulate`` and ``compare`` call; a notebook user calls
+them directly::
+
+    from hydroarc_jax.simulate import simulate
+    res = simulate("arc1", "fast-p2p", payload_kg=0.0, seed=1)
+    res.summary["max_error_m"], res.series["x"]
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import io, plant, sensors
+from .controllers import make_controller
+from .experiments import get_experiment
+from .params import PlantParams, SensorParams
+from .plant import PlantConfig
+from .rollout import RECORD_COLUMNS, Metrics, rollout, rollout_jit
+
+
+@dataclass
+class SimulationResult:
+    summary: dict  # the fields of summary.json
+    series: dict  # column name -> (T,) numpy array
+    metrics: Metrics
+
+
+def summary_record(controller: str, experiment: str, payload_kg: float, m: Metrics, **extra) -> dict:
+    """The summary.json record of one rollout (SI units in the field names)."""
+    rec = {
+        "controller": controller,
+        "experiment": experiment,
+        "payload_kg": float(payload_kg),
+        "rms_error_m": float(m.rms_error),
+        "max_error_m": float(m.max_error),
+        "final_error_m": float(m.final_error),
+        "rms_error_ref_m": float(m.rms_error_ref),
+        "max_error_ref_m": float(m.max_error_ref),
+        "max_abs_u_V": float(m.max_abs_u),
+        "saturation_fraction": float(m.saturation_fraction),
+        "p1_min_Pa": float(m.p1_min),
+        "p1_max_Pa": float(m.p1_max),
+        "p2_min_Pa": float(m.p2_min),
+        "p2_max_Pa": float(m.p2_max),
+        "diverged": bool(m.diverged),
+        "diverged_step": int(m.diverged_step),
+    }
+    rec.update(extra)
+    for k, v in rec.items():  # the rollout freezes a diverged state, so this never fires
+        if isinstance(v, float) and not np.isfinite(v):
+            raise RuntimeError(f"non-finite metric {k} = {v}: please report this as a bug")
+    return rec
+
+
+def default_gains(controller: str):
+    return io.load_gains(None, controller)[1]
+
+
+def build(controller: str, experiment: str, params: PlantParams | None = None, gains=None,
+          Ts: float = 1e-3, duration: float | None = None):
+    """(controller object, initial state, x_ref) for an experiment."""
+    params = params if params is not None else io.load_params()
+    gains = gains if gains is not None else default_gains(controller)
+    exp = get_experiment(experiment)
+    ctrl = make_controller(controller, gains.as_arrays(), params, Ts=Ts)
+    x_ref = jnp.asarray(exp.x_ref(Ts, duration))
+    s0 = plant.initial_state(params, x0=exp.x0)
+    return ctrl, s0, x_ref
+
+
+def simulate(controller: str = "arc1", experiment: str = "slow-p2p", payload_kg: float = 0.0,
+             params: PlantParams | None = None, gains=None, seed: int = 0,
+             sensor_params: SensorParams = SensorParams(), config: PlantConfig = PlantConfig(),
+             duration: float | None = None, Ts: float = 1e-3) -> SimulationResult:
+    """Run one experiment on the truth plant (``params`` with the payload) and return the
+    summary, the time series and the metrics. ``params`` defaults to the bundled plant, the
+    gains to the bundled default of ``controller``."""
+    params = params if params is not None else io.load_params()
+    ctrl, s0, x_ref = build(controller, experiment, params, gains, Ts, duration)
+    noise = sensors.make_noise(jax.random.PRNGKey(seed), x_ref.shape[0])
+    truth = params._replace(payload_kg=float(payload_kg))
+    series, m = rollout_jit(ctrl, truth, s0, x_ref, noise, sensor_params, config, record=True)
+    series = np.asarray(series)
+    cols = {name: series[:, i] for i, name in enumerate(RECORD_COLUMNS)}
+    rec = summary_record(controller, experiment, payload_kg, m, seed=seed,
+                         duration_s=float(x_ref.shape[0] * Ts))
+    return SimulationResult(summary=rec, series=cols, metrics=m)
+
+
+def batch_metrics(controller: str, experiment: str, payloads_kg, seeds,
+                  params: PlantParams | None = None, gains=None,
+                  sensor_params: SensorParams = SensorParams(),
+                  config: PlantConfig = PlantConfig(), duration: float | None = None,
+                  Ts: float = 1e-3) -> Metrics:
+    """Metrics over the outer product payloads x seeds, vmapped (shape (P, S) per field)."""
+    params = params if params is not None else io.load_params()
+    ctrl, s0, x_ref = build(controller, experiment, params, gains, Ts, duration)
+    keys = jax.vmap(jax.random.PRNGKey)(jnp.asarray(seeds))
+    noises = jax.vmap(lambda k: sensors.make_noise(k, x_ref.shape[0]))(keys)
+    payloads = jnp.asarray(payloads_kg, dtype=float)
+
+    @jax.jit
+    def run(payloads, noises):
+        def one(pay, nz):
+            return rollout(ctrl, params._replace(payload_kg=pay), s0, x_ref, nz,
+                           sensor_params, config, record=False)[1]
+        return jax.vmap(lambda pay: jax.vmap(lambda nz: one(pay, nz))(noises))(payloads)
+
+    return run(payloads, noises)
