@@ -1,0 +1,134 @@
+"""CLI subcommands of the core: ``simulate`` and ``compare``."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from . import io
+from .compare import CONTROLLERS, PAPER_CASES, comparison_markdown, run_comparison
+from .controllers import CONTROLLER_NAMES
+from .experiments import EXPERIMENT_NAMES
+from .plots import save_figure, series_to_csv, tracking_figure
+from .simulate import simulate
+
+
+def _positive_float(text):
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not v > 0:
+        raise argparse.ArgumentTypeError(f"must be > 0, got {text!r}")
+    return v
+
+
+def _payload(text):
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number of kg, got {text!r}") from None
+    if not 0.0 <= v <= 1000.0:
+        raise argparse.ArgumentTypeError(f"payload must be in 0..1000 kg, got {text!r}")
+    return v
+
+
+def register(sub):
+    p = sub.add_parser(
+        "simulate",
+        help="simulate one experiment in closed loop and write summary, CSV and figure",
+        description="Simulate the truth plant (10 Hz valve, friction, sensor noise) under a "
+        "controller on one of the paper's experiments. Writes DIR/summary.json (errors in m, "
+        "valve command in V, pressures in Pa, diverged flag and step), DIR/rollout.csv (one "
+        "row per 1 ms sample) and DIR/tracking.png (error, pressures, command, estimates). "
+        "Exit code 1 if the rollout diverged (the files are still written), 2 on bad input.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    p.add_argument("--controller", choices=CONTROLLER_NAMES, default="arc1",
+                   help="arc1: time-varying inertia ARC; arc2: constant-inertia ARC; pid: PID+FF")
+    p.add_argument("--experiment", choices=EXPERIMENT_NAMES, default="slow-p2p",
+                   help="the paper's trajectories (spec section 4)")
+    p.add_argument("--payload-kg", type=_payload, default=0.0,
+                   help="payload at the arm's end (the paper's range is 0..45 kg)")
+    p.add_argument("--params", help="plant parameter JSON (default: the bundled paper plant)")
+    p.add_argument("--gains", help="gains JSON (default: the paper's ARC set / classical PID)")
+    p.add_argument("--seed", type=int, default=0, help="sensor-noise seed")
+    p.add_argument("--duration", type=_positive_float, default=None,
+                   help="simulate only the first SECONDS of the experiment")
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    p.set_defaults(func=cmd_simulate)
+
+    c = sub.add_parser(
+        "compare",
+        help="the paper's comparison: ARC1, ARC2, PID on its four experiments",
+        description="Run slow-p2p at 0 and 45 kg, fast-p2p at 0 kg and sine at 45 kg for "
+        "arc1, arc2 and pid on the truth plant. Writes DIR/comparison.json (a list of "
+        "summary records), DIR/comparison.md (our numbers beside the paper's statements, "
+        "and whether ARC1 <= ARC2 < PID holds) and one figure per experiment.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    c.add_argument("--params", help="plant parameter JSON (default: bundled paper plant)")
+    c.add_argument("--arc-gains", help="gains JSON for arc1/arc2 (default: the paper's)")
+    c.add_argument("--pid-gains", help="gains JSON for pid (default: classical PID+FF)")
+    c.add_argument("--seed", type=int, default=0, help="sensor-noise seed")
+    c.add_argument("--duration", type=_positive_float, default=None,
+                   help="simulate only the first SECONDS of each experiment (quick check)")
+    c.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    c.set_defaults(func=cmd_compare)
+
+
+def cmd_simulate(args) -> int:
+    # Validate every input before anything is written.
+    params = io.load_params(args.params)
+    gains = io.load_gains(args.gains, args.controller)[1] if args.gains else None
+    res = simulate(args.controller, args.experiment, args.payload_kg, params=params,
+                   gains=gains, seed=args.seed, duration=args.duration)
+    res.summary["params_file"] = str(args.params or io.data_path(io.DEFAULT_PARAMS_FILE))
+    res.summary["gains_file"] = str(args.gains or io.data_path(io.DEFAULT_GAINS_FILES[args.controller]))
+    out = Path(args.out)
+    title = f"{args.controller}, {args.experiment}, payload {args.payload_kg:g} kg"
+    save_figure(tracking_figure({args.controller: res.series}, title), out / "tracking.png")
+    io.write_atomic(out / "rollout.csv", series_to_csv(res.series))
+    io.write_atomic(out / "summary.json", io.dumps(res.summary))
+    s = res.summary
+    print(f"{title}: max error {s['max_error_m']*1e3:.3f} mm, RMS {s['rms_error_m']*1e3:.3f} mm, "
+          f"max |u| {s['max_abs_u_V']:.2f} V -> {out}/")
+    if s["diverged"]:
+        print(f"hydroarc simulate: the rollout diverged at step {s['diverged_step']} "
+              f"(t = {s['diverged_step'] * 1e-3:.3f} s); the state was frozen there",
+              file=sys.stderr)
+        return 1
+    return 0
+
+
+def cmd_compare(args) -> int:
+    params = io.load_params(args.params)
+    gains = {}
+    if args.arc_gains:
+        g = io.load_gains(args.arc_gains, "arc1")[1]
+        gains["arc1"] = gains["arc2"] = g
+    if args.pid_gains:
+        gains["pid"] = io.load_gains(args.pid_gains, "pid")[1]
+    from tqdm import tqdm
+
+    bar = tqdm(total=len(PAPER_CASES) * len(CONTROLLERS), desc="compare", unit="run")
+
+    def progress(rec):
+        bar.set_postfix_str(f"{rec['experiment']} {rec['payload_kg']:g} kg {rec['controller']}")
+        bar.update()
+
+    records, series = run_comparison(params, gains, seed=args.seed, duration=args.duration,
+                                     progress=progress)
+    bar.close()
+    out = Path(args.out)
+    for (exp, payload), runs in series.items():
+        fig = tracking_figure(runs, f"{exp}, payload {payload:g} kg")
+        save_figure(fig, out / f"{exp}_{payload:g}kg.png")
+    note = ("Gains: " + (args.arc_gains or "the paper's ARC set (kp = k2s = k3s = 19, "
+            "Gamma = diag(0.01, 0.15))") + "; PID+FF: " + (args.pid_gains or
+            "the classical procedure of controllers/pid.py") + ".")
+    io.write_atomic(out / "comparison.md", comparison_markdown(records, note))
+    io.write_atomic(out / "comparison.json", io.dumps(records))
+    print(f"wrote {out}/comparison.md, comparison.json and {len(series)} figures")
+    return 1 if any(r["diverged"] for r in records) else 0
