@@ -47,15 +47,17 @@ class Metrics(NamedTuple):
     p2_max: jnp.ndarray
     diverged: jnp.ndarray
     diverged_step: jnp.ndarray  # -1 when the rollout stayed finite and within limits
+    du_rms: jnp.ndarray = 0.0  # RMS of the command increments u_V[k] - u_V[k-1] (V): chatter
 
 
 # accumulator layout
-_SE2, _MAXE, _SER2, _MAXER, _MAXU, _NSAT, _P1MIN, _P1MAX, _P2MIN, _P2MAX, _LASTE = range(11)
+(_SE2, _MAXE, _SER2, _MAXER, _MAXU, _NSAT, _P1MIN, _P1MAX, _P2MIN, _P2MAX, _LASTE, _DU2,
+ _UPREV) = range(13)
 
 
 def _init_acc(s0):
     big = jnp.inf
-    return jnp.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, big, -big, big, -big, 0.0]).at[
+    return jnp.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, big, -big, big, -big, 0.0, 0.0, 0.0]).at[
         jnp.array([_P1MIN, _P1MAX, _P2MIN, _P2MAX])
     ].set(jnp.stack([s0[P1], s0[P1], s0[P2], s0[P2]]))
 
@@ -71,7 +73,7 @@ def within_limits(state, params: PlantParams):
 
 def rollout(controller, truth: PlantParams, state0, x_ref, noise,
             sensor_params: SensorParams = SensorParams(), config: PlantConfig = PlantConfig(),
-            record: bool = True):
+            record: bool = True, checkpoint: bool = False):
     """Simulate the closed loop.
 
     Args:
@@ -81,6 +83,9 @@ def rollout(controller, truth: PlantParams, state0, x_ref, noise,
       x_ref: (T,) desired trajectory xLd at the control samples.
       noise: (T, 4) standard normals for the sensors (zeros for exact measurements).
       record: also return the (T, len(RECORD_COLUMNS)) time series.
+      checkpoint: wrap the scan body in ``jax.checkpoint`` so reverse-mode differentiation
+        stores only the small carry per step and recomputes the step on the way back
+        (memory O(T * carry) instead of O(T * every intermediate), about one extra forward).
 
     Returns (series or None, Metrics). Pure; jit and vmap it (see :func:`rollout_jit`).
     """
@@ -115,6 +120,8 @@ def rollout(controller, truth: PlantParams, state0, x_ref, noise,
             (jnp.abs(u_V) >= 0.999 * u_max).astype(float))
         acc = acc.at[_P1MIN].min(s_new[P1]).at[_P1MAX].max(s_new[P1])
         acc = acc.at[_P2MIN].min(s_new[P2]).at[_P2MAX].max(s_new[P2]).at[_LASTE].set(e)
+        du = u_V - acc[_UPREV]
+        acc = acc.at[_DU2].add(du * du).at[_UPREV].set(u_V)
 
         out = None
         if record:
@@ -123,6 +130,8 @@ def rollout(controller, truth: PlantParams, state0, x_ref, noise,
                              th[0], th[1], y[1]])
         return (s_new, sens_new, ctrl_new, acc, div_step), out
 
+    if checkpoint:
+        body = jax.checkpoint(body, prevent_cse=False)
     carry0 = (state0, sens0, ctrl0, _init_acc(state0), jnp.array(-1))
     steps = jnp.arange(n)
     (_, _, _, acc, div_step), series = jax.lax.scan(body, carry0, (steps, refs, x_ref, noise))
@@ -137,8 +146,9 @@ def rollout(controller, truth: PlantParams, state0, x_ref, noise,
         p1_min=acc[_P1MIN], p1_max=acc[_P1MAX], p2_min=acc[_P2MIN], p2_max=acc[_P2MAX],
         diverged=div_step >= 0,
         diverged_step=div_step,
+        du_rms=safe_sqrt(acc[_DU2] / n, floor=1e-30),
     )
     return series, metrics
 
 
-rollout_jit = jax.jit(rollout, static_argnames=("config", "record"))
+rollout_jit = jax.jit(rollout, static_argnames=("config", "record", "checkpoint"))
