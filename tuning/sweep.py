@@ -1,0 +1,565 @@
+"""Batch gain sweeps: the closed loop on the truth plant over a cartesian grid of gains.
+
+A sweep evaluates every point of a grid of scalar gains (for the ARC: ``kp``, ``k2s``,
+``k3s``, ``w2``, ``w3``, ``wf`` and ``gamma1``/``gamma2`` for the first two adaptation rates)
+over a batch of scenarios (payloads x experiments x noise seeds) and aggregates the metrics
+per point. Library use::
+
+    from tuning.sweep import sweep_grid, linspace_axis
+    res = sweep_grid("arc1", {"kp": linspace_axis(5, 40, 8), "k2s": linspace_axis(5, 40, 8)},
+                     fixed={"k3s": 19.0}, payloads_kg=[0, 15, 30, 45],
+                     experiments=["fast-p2p"])
+    res.metrics["mean_max_error_m"], res.best_index, res.best_gains()
+
+Structure (so that a multi-process run can split the work):
+
+* :func:`grid_points` flattens the grid into ``points`` (name -> (G,) arrays, C order: the
+  last grid axis varies fastest);
+* :func:`evaluate_points` runs any list of points in chunks of ``chunk_size`` points, each
+  chunk vmapped and sharded over ``devices`` (:mod:`tuning.sharding`), and returns the raw
+  per-scenario metrics ``{experiment: Metrics of (G, P, S) arrays}``. Points are independent,
+  so a process can evaluate a slice of them (:func:`split_points`) and the slices can be
+  concatenated (:func:`concat_raw`) in point order;
+* :func:`summarize` aggregates the raw metrics over scenarios and picks the best point.
+
+The plant is the full truth plant by default: first-order 10 Hz valve, friction, saturation
+and sensor noise (common random numbers: seed s gives the same noise to every grid point).
+Memory: the rollout runs with ``record=False``, so a chunk holds only its carries and
+metrics; ``chunk_size`` bounds how many rollouts are in flight at once.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from hydroarc_jax import io, plant, sensors
+from hydroarc_jax.controllers import make_controller
+from hydroarc_jax.experiments import EXPERIMENT_NAMES, get_experiment
+from hydroarc_jax.params import PidGains, PlantParams, SensorParams
+from hydroarc_jax.plant import PlantConfig
+from hydroarc_jax.rollout import Metrics, rollout
+
+from .sharding import batch_mesh, sharded_vmap
+
+#: Sweepable scalar names per controller family. gamma1/gamma2 are gamma[0]/gamma[1]
+#: (the adaptation rates of theta1 = inertia ratio and theta2 = lumped disturbance).
+ARC_SWEEP_NAMES = ("kp", "k2s", "k3s", "w2", "w3", "wf", "gamma1", "gamma2")
+PID_SWEEP_NAMES = PidGains._fields
+#: Names that may be zero (a zero adaptation rate freezes that estimate; a zero PID term
+#: removes it). Every other name must be strictly positive.
+_ZERO_ALLOWED = {"gamma1", "gamma2", "Kp", "Ki", "Kd", "Kvff", "Kaff"}
+
+PAYLOAD_RANGE_KG = (0.0, 45.0)
+DEFAULT_PAYLOADS_KG = (0.0, 15.0, 30.0, 45.0)
+DEFAULT_EXPERIMENTS = ("fast-p2p",)
+DEFAULT_RANK_BY = "mean_max_error_m"
+
+
+def sweep_names(controller: str) -> tuple:
+    """The scalar gain names a grid or a fixed value may use for ``controller``."""
+    if controller in ("arc1", "arc2"):
+        return ARC_SWEEP_NAMES
+    if controller == "pid":
+        return PID_SWEEP_NAMES
+    raise io.InputError(f"unknown controller {controller!r}; valid: arc1, arc2, pid",
+                        field="controller")
+
+
+def gain_value(gains, name: str) -> float:
+    """The current value of a sweepable name in ``gains``."""
+    if name == "gamma1":
+        return float(np.asarray(gains.gamma)[0])
+    if name == "gamma2":
+        return float(np.asarray(gains.gamma)[1])
+    return float(getattr(gains, name))
+
+
+def apply_values(gains, values: dict):
+    """``gains`` with the named scalars replaced (traceable: values may be tracers)."""
+    gains = gains.as_arrays()
+    plain = {k: jnp.asarray(v, dtype=float) for k, v in values.items()
+             if k not in ("gamma1", "gamma2")}
+    gains = gains._replace(**plain)
+    if "gamma1" in values or "gamma2" in values:
+        gamma = gains.gamma
+        if "gamma1" in values:
+            gamma = gamma.at[0].set(values["gamma1"])
+        if "gamma2" in values:
+            gamma = gamma.at[1].set(values["gamma2"])
+        gains = gains._replace(gamma=gamma)
+    return gains
+
+
+# -- input checking ----------------------------------------------------------------------
+
+def linspace_axis(start: float, stop: float, count: int) -> np.ndarray:
+    """``count`` evenly spaced values from ``start`` to ``stop`` inclusive."""
+    return np.linspace(float(start), float(stop), int(count))
+
+
+def _check_name(controller: str, name: str, what: str):
+    valid = sweep_names(controller)
+    if name not in valid:
+        raise io.InputError(f"unknown gain {name!r} for {controller}; valid names: "
+                            f"{', '.join(valid)}", field=what)
+
+
+def _check_value(name: str, v: float, what: str):
+    if not np.isfinite(v):
+        raise io.InputError(f"{name} = {v!r} is not finite", field=what)
+    if name in _ZERO_ALLOWED:
+        if v < 0:
+            raise io.InputError(f"{name} must be >= 0, got {v!r}", field=what)
+    elif not v > 0:
+        raise io.InputError(f"{name} must be > 0 (gains are positive), got {v!r}", field=what)
+
+
+def parse_grid_spec(text: str, controller: str) -> tuple[str, np.ndarray]:
+    """Parse ``name=start:stop:count`` (``count`` values, linspace, both ends included)."""
+    what = f"--grid {text}"
+    name, sep, rng = text.partition("=")
+    name = name.strip()
+    if not sep:
+        raise io.InputError("expected name=start:stop:count, e.g. kp=5:40:8", field=what)
+    _check_name(controller, name, what)
+    parts = rng.split(":")
+    if len(parts) != 3:
+        raise io.InputError("expected name=start:stop:count, e.g. kp=5:40:8", field=what)
+    try:
+        start, stop = float(parts[0]), float(parts[1])
+    except ValueError:
+        raise io.InputError(f"start and stop must be numbers, got {parts[0]!r}, {parts[1]!r}",
+                            field=what) from None
+    try:
+        count = int(parts[2])
+    except ValueError:
+        raise io.InputError(f"count must be an integer, got {parts[2]!r}", field=what) from None
+    return name, validated_axis(name, start, stop, count, what)
+
+
+def validated_axis(name: str, start: float, stop: float, count: int, what: str = "grid"):
+    """Check a range and return its linspace. A range must go up (start < stop) and hold
+    at least 2 values; a single value belongs in ``fixed``."""
+    for v in (start, stop):
+        _check_value(name, v, what)
+    if count < 2:
+        raise io.InputError(f"empty range: count must be >= 2, got {count} "
+                            f"(use --fixed {name}=VALUE for one value)", field=what)
+    if not start < stop:
+        kind = "empty" if start == stop else "reversed"
+        raise io.InputError(f"{kind} range: start {start!r} must be < stop {stop!r}",
+                            field=what)
+    return linspace_axis(start, stop, count)
+
+
+def parse_fixed_spec(text: str, controller: str) -> tuple[str, float]:
+    """Parse ``name=value``."""
+    what = f"--fixed {text}"
+    name, sep, val = text.partition("=")
+    name = name.strip()
+    if not sep:
+        raise io.InputError("expected name=value, e.g. k3s=19", field=what)
+    _check_name(controller, name, what)
+    try:
+        v = float(val)
+    except ValueError:
+        raise io.InputError(f"value must be a number, got {val!r}", field=what) from None
+    _check_value(name, v, what)
+    return name, v
+
+
+def check_grid(controller: str, grid: dict, fixed: dict) -> None:
+    """Validate names and values of a grid and its fixed values (raises InputError)."""
+    if not grid:
+        raise io.InputError("the grid is empty: give at least one --grid name=start:stop:count",
+                            field="grid")
+    for name, axis in grid.items():
+        _check_name(controller, name, f"grid {name}")
+        axis = np.asarray(axis, dtype=float)
+        if axis.ndim != 1 or axis.size < 1:
+            raise io.InputError("a grid axis must be a non-empty 1-D array", field=f"grid {name}")
+        for v in axis:
+            _check_value(name, float(v), f"grid {name}")
+    for name, v in fixed.items():
+        _check_name(controller, name, f"fixed {name}")
+        _check_value(name, float(v), f"fixed {name}")
+    both = sorted(set(grid) & set(fixed))
+    if both:
+        raise io.InputError(f"{both} given both as a grid axis and as a fixed value",
+                            field="fixed")
+
+
+def parse_payloads(text: str, allow_outside: bool = False) -> tuple[list[float], list[str]]:
+    """Parse ``0,15,30,45`` (kg). Returns (payloads, warnings). Payloads outside 0..45 kg
+    (the arm's rating) are an error unless ``allow_outside``; negative ones always are."""
+    try:
+        vals = [float(t) for t in text.split(",") if t.strip()]
+    except ValueError:
+        raise io.InputError(f"expected comma-separated numbers in kg, got {text!r}",
+                            field="--payloads-kg") from None
+    return check_payloads(vals, allow_outside), [
+        f"payload {v:g} kg is outside the arm's {PAYLOAD_RANGE_KG[0]:g}..{PAYLOAD_RANGE_KG[1]:g} kg"
+        for v in vals if not PAYLOAD_RANGE_KG[0] <= v <= PAYLOAD_RANGE_KG[1]]
+
+
+def check_payloads(vals, allow_outside: bool = False) -> list[float]:
+    vals = [float(v) for v in vals]
+    if not vals:
+        raise io.InputError("no payloads given", field="--payloads-kg")
+    lo, hi = PAYLOAD_RANGE_KG
+    for v in vals:
+        if not np.isfinite(v) or v < 0:
+            raise io.InputError(f"payload {v!r} kg must be finite and >= 0", field="--payloads-kg")
+        if not lo <= v <= hi and not allow_outside:
+            raise io.InputError(f"payload {v:g} kg is outside {lo:g}..{hi:g} kg (the arm's "
+                                f"rating); pass --allow-payload-outside to sweep it anyway",
+                                field="--payloads-kg")
+    return vals
+
+
+def check_experiments(names) -> list[str]:
+    names = list(names)
+    if not names:
+        raise io.InputError("no experiments given", field="--experiments")
+    for n in names:
+        if n not in EXPERIMENT_NAMES:
+            raise io.InputError(f"unknown experiment {n!r}; valid: {', '.join(EXPERIMENT_NAMES)}",
+                                field="--experiments")
+    return names
+
+
+# -- evaluation --------------------------------------------------------------------------
+
+def grid_points(grid: dict) -> dict:
+    """The cartesian product of the grid axes as name -> (G,) arrays (C order: the last
+    axis varies fastest, so ``values.reshape(shape)`` recovers the grid)."""
+    names = list(grid)
+    axes = [np.asarray(grid[n], dtype=float) for n in names]
+    mesh = np.meshgrid(*axes, indexing="ij")
+    return {n: m.reshape(-1) for n, m in zip(names, mesh)}
+
+
+def n_points(points: dict) -> int:
+    return int(np.asarray(next(iter(points.values()))).shape[0])
+
+
+def split_points(points: dict, n_parts: int, part: int) -> tuple[dict, slice]:
+    """The ``part``-th of ``n_parts`` contiguous slices of ``points`` (sizes differ by at
+    most one) and the slice itself, for giving each process its share."""
+    G = n_points(points)
+    bounds = np.linspace(0, G, n_parts + 1).round().astype(int)
+    sl = slice(int(bounds[part]), int(bounds[part + 1]))
+    return {k: np.asarray(v)[sl] for k, v in points.items()}, sl
+
+
+def concat_raw(parts: Sequence[dict]) -> dict:
+    """Concatenate raw metrics of consecutive point slices (the inverse of splitting)."""
+    exps = list(parts[0])
+    return {e: Metrics(*(np.concatenate([np.asarray(getattr(p[e], f)) for p in parts], axis=0)
+                         for f in Metrics._fields)) for e in exps}
+
+
+def _point_evaluator(controller: str, base_gains, params: PlantParams, names: tuple,
+                     sensor_params: SensorParams, config: PlantConfig, Ts: float, mesh):
+    """A sharded function: (values (C, len(names)), (payloads, noises, x_ref, s0)) ->
+    Metrics of (C, P, S)."""
+    base = base_gains.as_arrays()
+
+    def one_point(values, shared):
+        payloads, noises, x_ref, s0 = shared
+        gains = apply_values(base, dict(zip(names, values)))
+        ctrl = make_controller(controller, gains, params, Ts=Ts)
+
+        def one(pay, nz):
+            truth = params._replace(payload_kg=pay)
+            return rollout(ctrl, truth, s0, x_ref, nz, sensor_params, config, record=False)[1]
+
+        return jax.vmap(lambda pay: jax.vmap(lambda nz: one(pay, nz))(noises))(payloads)
+
+    return sharded_vmap(one_point, mesh)
+
+
+def evaluate_points(controller: str, points: dict, base_gains, params: PlantParams,
+                    payloads_kg: Sequence[float], experiments: Sequence[str],
+                    seeds: Sequence[int] = (0,), chunk_size: int = 64, devices=None,
+                    sensor_params: SensorParams = SensorParams(),
+                    config: PlantConfig = PlantConfig(), Ts: float = 1e-3,
+                    progress=None) -> dict:
+    """Run every point of ``points`` (name -> (G,) values; the other gains from
+    ``base_gains``) over payloads x seeds for each experiment.
+
+    Returns ``{experiment: Metrics}`` with numpy fields of shape (G, P, S). Chunks of
+    ``chunk_size`` points per device (``chunk_size x n_devices`` points per call) are
+    vmapped and sharded over ``devices`` (default: this process's local devices); every
+    chunk is padded to the same size, so each experiment compiles once. ``progress(n)`` is called after each
+    chunk with the number of points done (for a progress bar).
+    """
+    names = tuple(points)
+    values = np.stack([np.asarray(points[n], dtype=float) for n in names], axis=1)
+    G = values.shape[0]
+    mesh = batch_mesh(devices)
+    n_dev = mesh.devices.size
+    # chunk_size counts points per device: every device then runs the same program on the
+    # same block width whatever the device count, which makes a sharded sweep equal to a
+    # one-device sweep to the last bit (XLA may vectorise a different block width
+    # differently, which moves some metrics by an ulp). No block wider than the grid needs.
+    per_device = max(1, min(int(chunk_size), -(-G // n_dev)))
+    chunk = per_device * n_dev
+    payloads = jnp.asarray(payloads_kg, dtype=float)
+    run = _point_evaluator(controller, base_gains, params, names, sensor_params, config, Ts,
+                           mesh)
+    out = {}
+    for exp_name in experiments:
+        exp = get_experiment(exp_name)
+        x_ref = jnp.asarray(exp.x_ref(Ts))
+        s0 = plant.initial_state(params, x0=exp.x0)
+        noises = jnp.stack([sensors.make_noise(jax.random.PRNGKey(int(s)), x_ref.shape[0])
+                            for s in seeds])
+        shared = (payloads, noises, x_ref, s0)
+        parts = []
+        for start in range(0, G, chunk):
+            rows = values[start:start + chunk]
+            n = rows.shape[0]
+            if n < chunk:  # pad the last chunk to the compiled size
+                rows = np.concatenate([rows, np.repeat(rows[-1:], chunk - n, axis=0)])
+            m = jax.device_get(run(jnp.asarray(rows), shared))
+            parts.append(Metrics(*(np.asarray(a)[:n] for a in m)))
+            if progress is not None:
+                progress(n)
+        out[exp_name] = Metrics(*(np.concatenate([getattr(p, f) for p in parts], axis=0)
+                                  for f in Metrics._fields))
+    return out
+
+
+# -- aggregation -------------------------------------------------------------------------
+
+#: Aggregated metric names (SI units in the suffix), in CSV column order.
+METRIC_NAMES = (
+    "mean_max_error_m", "max_max_error_m", "mean_rms_error_m", "max_rms_error_m",
+    "mean_final_error_m", "mean_max_error_ref_m", "mean_rms_error_ref_m",
+    "max_abs_u_V", "mean_saturation_fraction", "max_saturation_fraction",
+    "p_min_Pa", "p_max_Pa", "diverged_fraction", "mean_du_rms_V",
+)
+
+
+def aggregate(raw: dict) -> dict:
+    """Per-point metrics over all scenarios (experiments x payloads x seeds): name -> (G,).
+
+    With more than one experiment, ``<experiment>:mean_max_error_m`` and
+    ``<experiment>:mean_rms_error_m`` are added. A diverged rollout is frozen at its
+    divergence step, so its errors are finite but describe only the part before it: look at
+    ``diverged_fraction`` first (the best point is chosen among points that never diverge).
+    """
+    def cat(f):  # (G, n_scenarios) over every experiment
+        return np.concatenate([np.asarray(getattr(m, f), dtype=float).reshape(
+            np.shape(getattr(m, f))[0], -1) for m in raw.values()], axis=1)
+
+    agg = {
+        "mean_max_error_m": cat("max_error").mean(1),
+        "max_max_error_m": cat("max_error").max(1),
+        "mean_rms_error_m": cat("rms_error").mean(1),
+        "max_rms_error_m": cat("rms_error").max(1),
+        "mean_final_error_m": cat("final_error").mean(1),
+        "mean_max_error_ref_m": cat("max_error_ref").mean(1),
+        "mean_rms_error_ref_m": cat("rms_error_ref").mean(1),
+        "max_abs_u_V": cat("max_abs_u").max(1),
+        "mean_saturation_fraction": cat("saturation_fraction").mean(1),
+        "max_saturation_fraction": cat("saturation_fraction").max(1),
+        "p_min_Pa": np.minimum(cat("p1_min").min(1), cat("p2_min").min(1)),
+        "p_max_Pa": np.maximum(cat("p1_max").max(1), cat("p2_max").max(1)),
+        "diverged_fraction": cat("diverged").mean(1),
+    }
+    if "du_rms" in Metrics._fields:  # command chatter: RMS of u_V[k] - u_V[k-1]
+        agg["mean_du_rms_V"] = cat("du_rms").mean(1)
+    if len(raw) > 1:
+        for e, m in raw.items():
+            G = np.shape(m.max_error)[0]
+            agg[f"{e}:mean_max_error_m"] = np.asarray(m.max_error).reshape(G, -1).mean(1)
+            agg[f"{e}:mean_rms_error_m"] = np.asarray(m.rms_error).reshape(G, -1).mean(1)
+    return agg
+
+
+def best_index(metrics: dict, rank_by: str = DEFAULT_RANK_BY) -> int:
+    """Index of the point with the lowest ``rank_by`` among points with no diverged
+    scenario (among all points if every one diverged somewhere)."""
+    score = np.asarray(metrics[rank_by], dtype=float)
+    ok = np.asarray(metrics["diverged_fraction"]) == 0
+    if ok.any():
+        score = np.where(ok, score, np.inf)
+    return int(np.argmin(score))
+
+
+@dataclass
+class SweepResult:
+    """A finished sweep. ``points`` and ``metrics`` are name -> (G,) arrays in grid C order
+    (``metrics[k].reshape(shape)`` gives the grid); ``raw`` holds per-scenario Metrics of
+    shape (G, P, S) per experiment; ``reference`` the same aggregates for the paper's point
+    (the bundled default gains of the controller)."""
+
+    controller: str
+    grid: dict
+    fixed: dict
+    base_gains: object
+    points: dict
+    metrics: dict
+    raw: dict
+    payloads_kg: list
+    experiments: list
+    seeds: list
+    rank_by: str
+    best_index: int
+    reference_values: dict
+    reference_metrics: dict
+    timing: dict = field(default_factory=dict)
+    settings: dict = field(default_factory=dict)
+
+    @property
+    def shape(self) -> tuple:
+        return tuple(len(a) for a in self.grid.values())
+
+    def point(self, i: int) -> dict:
+        return {k: float(v[i]) for k, v in self.points.items()}
+
+    def best_point(self) -> dict:
+        return self.point(self.best_index)
+
+    def best_gains(self):
+        """The full gains of the best point (base gains, fixed values, best grid values)."""
+        return apply_values(self.base_gains, self.best_point())
+
+    def row(self, i: int) -> dict:
+        rec = self.point(i)
+        rec.update({k: float(v) for k, v in self.fixed.items()})
+        rec.update({k: float(v[i]) for k, v in self.metrics.items()})
+        return rec
+
+
+def summarize(controller: str, grid: dict, fixed: dict, base_gains, points: dict, raw: dict,
+              payloads_kg, experiments, seeds, rank_by: str, reference_values: dict,
+              reference_raw: dict, timing: dict | None = None,
+              settings: dict | None = None) -> SweepResult:
+    """Aggregate raw metrics (possibly gathered from several processes) into a result."""
+    metrics = aggregate(raw)
+    if rank_by not in metrics:
+        raise io.InputError(f"unknown metric {rank_by!r}; valid: {', '.join(metrics)}",
+                            field="--rank-by")
+    ref = {k: float(v[0]) for k, v in aggregate(reference_raw).items()}
+    return SweepResult(
+        controller=controller, grid={k: np.asarray(v, dtype=float) for k, v in grid.items()},
+        fixed=dict(fixed), base_gains=base_gains, points=points, metrics=metrics, raw=raw,
+        payloads_kg=list(payloads_kg), experiments=list(experiments), seeds=list(seeds),
+        rank_by=rank_by, best_index=best_index(metrics, rank_by),
+        reference_values=reference_values, reference_metrics=ref,
+        timing=dict(timing or {}), settings=dict(settings or {}),
+    )
+
+
+def _same_vectors(a, b) -> bool:
+    """Whether two gain sets agree in every field that is not a sweepable scalar."""
+    if isinstance(a, PidGains):
+        return True
+    for f in ("gamma", "theta0", "theta_min", "theta_max"):
+        va, vb = np.asarray(getattr(a, f), dtype=float), np.asarray(getattr(b, f), dtype=float)
+        if f == "gamma":
+            va, vb = va[2:], vb[2:]
+        if not np.array_equal(va, vb):
+            return False
+    return True
+
+
+def sweep_grid(controller: str, grid: dict, fixed: dict | None = None,
+               payloads_kg: Sequence[float] = DEFAULT_PAYLOADS_KG,
+               experiments: Sequence[str] = DEFAULT_EXPERIMENTS,
+               params: PlantParams | None = None, base_gains=None,
+               seeds: Sequence[int] = (0,), chunk_size: int = 64, devices=None,
+               sensor_params: SensorParams = SensorParams(),
+               config: PlantConfig = PlantConfig(), Ts: float = 1e-3,
+               rank_by: str = DEFAULT_RANK_BY, allow_payload_outside: bool = False,
+               progress: bool = False) -> SweepResult:
+    """Evaluate the cartesian ``grid`` (name -> 1-D values) of gains.
+
+    Args:
+      controller: 'arc1', 'arc2' or 'pid'.
+      grid: sweepable name (:func:`sweep_names`) -> increasing values.
+      fixed: names held at one value (override ``base_gains``).
+      payloads_kg, experiments, seeds: the scenario batch every point is evaluated on.
+      params: the plant (default: the bundled one); it is both the truth plant (with each
+        payload) and the controller's nominal model, as in ``hydroarc simulate``.
+      base_gains: the gains the grid and fixed values are put into (default: the bundled
+        gains of the controller, i.e. the paper's for the ARC).
+      chunk_size: grid points per device per vmapped call (bounds each device's memory:
+        chunk_size x payloads x seeds rollouts in flight per device).
+      devices: the devices to shard each chunk over (default ``jax.local_devices()``).
+      progress: show a tqdm bar.
+
+    Also evaluates the paper's point (the bundled default gains, unchanged) on the same
+    scenarios, as ``reference_metrics``.
+    """
+    fixed = dict(fixed or {})
+    params = params if params is not None else io.load_params()
+    default_gains = io.load_gains(None, controller)[1]
+    base = base_gains if base_gains is not None else default_gains
+    check_grid(controller, grid, fixed)
+    payloads_kg = check_payloads(payloads_kg, allow_payload_outside)
+    experiments = check_experiments(experiments)
+    seeds = [int(s) for s in seeds]
+    if not seeds:
+        raise io.InputError("need at least one noise seed", field="--seeds")
+    base = apply_values(base, fixed)
+    points = grid_points(grid)
+    G = n_points(points)
+    names = sweep_names(controller)
+    reference_values = {n: gain_value(default_gains, n) for n in names}
+    # Every sweepable name becomes a column (grid values, or the base value), so the
+    # paper's point can ride along as one extra row of the same compiled batch when the
+    # base gains differ from the defaults only in sweepable scalars (no second compile).
+    full = {n: points[n] if n in points else np.full(G, gain_value(base, n)) for n in names}
+    ref_in_batch = _same_vectors(base, default_gains)
+    if ref_in_batch:
+        full = {n: np.append(full[n], reference_values[n]) for n in names}
+    kw = dict(params=params, payloads_kg=payloads_kg, experiments=experiments, seeds=seeds,
+              chunk_size=chunk_size, devices=devices, sensor_params=sensor_params,
+              config=config, Ts=Ts)
+
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=n_points(full) * len(experiments), unit="pt", desc="sweep",
+                   dynamic_ncols=True)
+    t0 = time.perf_counter()
+    try:
+        raw_all = evaluate_points(controller, full, base_gains=base,
+                                  progress=bar.update if bar is not None else None, **kw)
+        if not ref_in_batch:
+            ref_raw = evaluate_points(controller, {n: np.array([v]) for n, v in
+                                                   reference_values.items()},
+                                      base_gains=default_gains, **{**kw, "chunk_size": 1})
+    finally:
+        if bar is not None:
+            bar.close()
+    t_grid = time.perf_counter() - t0
+    raw = {e: Metrics(*(a[:G] for a in m)) for e, m in raw_all.items()}
+    if ref_in_batch:
+        ref_raw = {e: Metrics(*(a[G:] for a in m)) for e, m in raw_all.items()}
+
+    n_rollouts = n_points(full) * len(payloads_kg) * len(seeds) * len(experiments)
+    timing = {
+        "wall_s": t_grid, "n_points": G, "reference_in_batch": ref_in_batch,
+        "n_rollouts": n_rollouts, "rollouts_per_s": n_rollouts / t_grid if t_grid > 0 else None,
+        "n_devices": batch_mesh(devices).devices.size,
+        "devices": [str(d) for d in batch_mesh(devices).devices.flat],
+        "chunk_size": int(chunk_size),
+    }
+    settings = {
+        "Ts_s": Ts, "sensor_params": dict(sensor_params._asdict()),
+        "valve_order": config.valve_order, "n_substeps": config.n_substeps,
+    }
+    return summarize(controller, grid, fixed, base, points, raw, payloads_kg, experiments,
+                     seeds, rank_by, reference_values, ref_raw, timing, settings)

@@ -1,0 +1,140 @@
+"""``hydroarc sweep``: a thin CLI over :func:`tuning.sweep.sweep_grid`."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from hydroarc_jax import io
+from hydroarc_jax.controllers import CONTROLLER_NAMES
+from hydroarc_jax.experiments import EXPERIMENT_NAMES
+
+from . import sweep as sw
+
+DESCRIPTION = f"""\
+Evaluate a cartesian grid of gains in closed loop on the truth plant (10 Hz valve, friction,
+saturation, sensor noise) over a batch of scenarios (payloads x experiments x noise seeds),
+in vmapped chunks sharded over the available devices (jax.sharding).
+
+Grid syntax: --grid NAME=START:STOP:COUNT gives COUNT evenly spaced values from START to
+STOP, both included (numpy.linspace); START < STOP, COUNT >= 2. Repeat --grid for more axes
+(the grid is their cartesian product). --fixed NAME=VALUE holds a gain at one value; every
+other gain comes from --gains (default: the bundled gains, the paper's for the ARC).
+Names: arc1/arc2: {', '.join(sw.ARC_SWEEP_NAMES)} (gamma1, gamma2 are the adaptation
+rates of theta1 and theta2; they may be 0, every other gain must be > 0);
+pid: {', '.join(sw.PID_SWEEP_NAMES)} (>= 0; wf > 0).
+
+Writes DIR/sweep.csv (one row per grid point: its gains and the metrics aggregated over the
+scenarios: mean/max of the max and RMS tracking errors in m, peak valve command in V,
+saturated share, pressure extremes in Pa, diverged share), DIR/sweep.json (the same plus
+the grid, the scenarios, the best point and its full gains, the paper's point evaluated on
+the same scenarios, timing), and heatmaps of 2-D slices (DIR/heatmap_A_B.png; other axes held
+at the best point) with the best point (star) and the paper's point (circle) marked. The best
+point is the lowest --rank-by among points where no scenario diverged.
+Exit codes: 0 ok; 1 every grid point diverged in some scenario (files still written);
+2 bad input (nothing written)."""
+
+EXAMPLE = """\
+example:
+  hydroarc sweep --controller arc1 --grid kp=5:40:8 --grid k2s=5:40:8 --fixed k3s=19 \\
+      --payloads-kg 0,15,30,45 --experiments fast-p2p --out sweep_out"""
+
+
+def register(sub):
+    p = sub.add_parser(
+        "sweep", help="evaluate a grid of gains over payloads and experiments (heatmaps)",
+        description=DESCRIPTION, epilog=EXAMPLE,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("--controller", choices=CONTROLLER_NAMES, default="arc1",
+                   help="controller whose gains are swept (default: arc1)")
+    p.add_argument("--grid", action="append", default=[], metavar="NAME=START:STOP:COUNT",
+                   help="a grid axis (repeatable; at least one)")
+    p.add_argument("--fixed", action="append", default=[], metavar="NAME=VALUE",
+                   help="hold a gain at a value (repeatable)")
+    p.add_argument("--gains", metavar="FILE",
+                   help="gains JSON the grid is put into (default: the bundled gains)")
+    p.add_argument("--params", metavar="FILE",
+                   help="plant parameter JSON, e.g. from 'hydroarc identify' (default: bundled)")
+    p.add_argument("--payloads-kg", default=",".join(f"{v:g}" for v in sw.DEFAULT_PAYLOADS_KG),
+                   help="comma-separated payloads in kg, within 0..45 (default: %(default)s)")
+    p.add_argument("--allow-payload-outside", action="store_true",
+                   help="accept payloads above 45 kg (with a warning)")
+    p.add_argument("--experiments", default=",".join(sw.DEFAULT_EXPERIMENTS),
+                   help=f"comma-separated, of {', '.join(EXPERIMENT_NAMES)} (default: %(default)s)")
+    p.add_argument("--seeds", type=int, default=1, metavar="N",
+                   help="noise seeds 0..N-1 per scenario, common to every point (default: 1)")
+    p.add_argument("--chunk-size", type=int, default=32, metavar="N",
+                   help="grid points per device per vmapped call; bounds memory (default: 32)")
+    p.add_argument("--rank-by", default=sw.DEFAULT_RANK_BY,
+                   help="aggregated metric that picks the best point (default: %(default)s)")
+    p.add_argument("--no-plots", action="store_true", help="skip the heatmaps")
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    p.set_defaults(func=cmd_sweep)
+
+
+def _parse(args):
+    """Every check that can fail on input, before any computation or file."""
+    ctrl = args.controller
+    grid, fixed = {}, {}
+    for text in args.grid:
+        name, axis = sw.parse_grid_spec(text, ctrl)
+        if name in grid:
+            raise io.InputError(f"{name} given twice", field=f"--grid {text}")
+        grid[name] = axis
+    for text in args.fixed:
+        name, v = sw.parse_fixed_spec(text, ctrl)
+        if name in fixed:
+            raise io.InputError(f"{name} given twice", field=f"--fixed {text}")
+        fixed[name] = v
+    sw.check_grid(ctrl, grid, fixed)
+    payloads, warnings = sw.parse_payloads(args.payloads_kg, args.allow_payload_outside)
+    experiments = sw.check_experiments([e.strip() for e in args.experiments.split(",")
+                                        if e.strip()])
+    if args.seeds < 1:
+        raise io.InputError(f"must be >= 1, got {args.seeds}", field="--seeds")
+    if args.chunk_size < 1:
+        raise io.InputError(f"must be >= 1, got {args.chunk_size}", field="--chunk-size")
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise io.InputError("exists and is not a folder", path=out)
+    params = io.load_params(args.params)
+    base = io.load_gains(args.gains, ctrl)[1] if args.gains else None
+    return grid, fixed, payloads, warnings, experiments, params, base, out
+
+
+def cmd_sweep(args) -> int:
+    from .sweep_report import write_sweep_outputs
+
+    grid, fixed, payloads, warnings, experiments, params, base, out = _parse(args)
+    for w in warnings:
+        print(f"hydroarc sweep: warning: {w}", file=sys.stderr)
+    n = 1
+    for a in grid.values():
+        n *= len(a)
+    print(f"sweep: {n} points x {len(payloads)} payloads x {len(experiments)} experiments x "
+          f"{args.seeds} seeds = {n * len(payloads) * len(experiments) * args.seeds} rollouts",
+          file=sys.stderr)
+    res = sw.sweep_grid(args.controller, grid, fixed, payloads_kg=payloads,
+                        experiments=experiments, params=params, base_gains=base,
+                        seeds=range(args.seeds), chunk_size=args.chunk_size,
+                        rank_by=args.rank_by, allow_payload_outside=args.allow_payload_outside,
+                        progress=True)
+    paths = write_sweep_outputs(res, out, params_file=args.params, plots=not args.no_plots)
+    b = res.best_index
+    key = res.rank_by
+    best = ", ".join(f"{k}={v:.6g}" for k, v in res.best_point().items())
+    t = res.timing
+    print(f"best ({key}): {best}: {key} = {res.metrics[key][b]:.6g}, diverged share "
+          f"{res.metrics['diverged_fraction'][b]:.3g}")
+    print(f"paper's point: {key} = {res.reference_metrics[key]:.6g}, diverged share "
+          f"{res.reference_metrics['diverged_fraction']:.3g}")
+    print(f"{t['n_rollouts']} rollouts in {t['wall_s']:.1f} s on {t['n_devices']} device(s) "
+          f"(compile included)")
+    print("wrote " + ", ".join(str(p) for p in paths))
+    all_diverged = bool((res.metrics["diverged_fraction"] > 0).all())
+    if all_diverged:
+        print("hydroarc sweep: every grid point diverged in at least one scenario",
+              file=sys.stderr)
+    return 1 if all_diverged else 0
