@@ -1,1 +1,4 @@
 """Gradient tuning, gain sweeps and export of controller gains (see issue 4)."""
+
+from .export import build_export, export_gains, render  # noqa: E402  (hydroarc export)
+from .sweep import SweepResult, evaluate_points, grid_points, sweep_grid  # noqa: E402  (sweep)

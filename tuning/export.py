@@ -1,0 +1,525 @@
+"""Export gains for a real-time target: JSON, TOML, a C header, or CSV.
+
+An export holds everything the target needs to run the controller without this package:
+the gains, the adaptation rates Gamma, the theta bounds and initial estimates, w2, w3, the
+scaling factors Sc3 and Sc4, the control period Ts, the reference filter (s + wf)^3 as
+continuous (A, B) and zero-order-hold discretised (Ad, Bd) at Ts, the plant constants the
+controller's model uses (A1, A2, Vh1, Vh2, kq1, kq2, Ps, Pr, J0, the geometry a, b, L0,
+stroke, the valve limit), the scaled-model constants derived from them (spec section 2),
+units, provenance and the validation flag. Library use::
+
+    from tuning.export import build_export, render
+    exp = build_export("tuned/gains.json")          # raises InputError if not validated
+    text = render(exp, "c-header")
+
+Numbers are written exactly: JSON/TOML/CSV use Python's ``repr`` (the shortest decimal that
+reads back to the same float64), the C header the same decimals (C99 compilers round decimal
+literals correctly; a test compiles the header and compares the bits with ``%a``). So
+gains.json -> export -> parse gives the same float64 values to the last bit.
+
+Gains that the tuner's validation gate did not pass (``"validated": true`` missing; the
+bundled paper gains have no flag) are refused unless ``force=True``; a forced export records
+``validated = false`` and ``forced = true`` in every format.
+"""
+
+from __future__ import annotations
+
+import csv
+import datetime as _dt
+import hashlib
+import io as _stdio
+import json
+import math
+import re
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from hydroarc_jax import __version__, io
+from hydroarc_jax.controllers import SC3, SC4
+from hydroarc_jax.reference import discretize, filter_matrices
+
+EXPORT_FORMAT = "hydroarc.export"
+FORMATS = ("json", "toml", "c-header", "csv")
+SUFFIXES = {".json": "json", ".toml": "toml", ".h": "c-header", ".csv": "csv"}
+DEFAULT_TS = 1e-3
+
+
+@dataclass(frozen=True)
+class Entry:
+    """One exported quantity: a float, a vector or matrix of floats, a string, bool or int."""
+
+    section: str
+    name: str
+    value: object
+    unit: str
+    description: str
+
+
+_THETA_NOTE = ("index 0..5 = theta1 (1/(1+J1/J0), -), theta2 (lumped disturbance as a scaled "
+               "load pressure, -), theta3 (beta_e kq1 Sc4/(Vh1 sqrt(Sc3)), -), theta4..6 "
+               "(leakage Ctm, Cem1, Cem2 times beta_e/Vh1, 1/s)")
+
+_ARC_GAINS = (
+    ("kp", "1/s", "position-error gain: x2eq = x1d' - kp z1"),
+    ("k2s", "s/m (scaled pressure per m/s)", "robust gain on z2 = x2 - x2eq: alpha2 = alpha2a - k2s z2"),
+    ("k3s", "1/s", "robust gain on z3 = PL - alpha2: alpha3 = alpha3a - k3s z3"),
+    ("w2", "-", "weight of z2 in the adaptation function tau"),
+    ("w3", "-", "weight of z3 in the adaptation function tau"),
+    ("wf", "rad/s", "reference filter bandwidth: (s + wf)^3"),
+)
+_PID_UNITS = {
+    "Kp": ("V/m", "proportional gain on e = x1d - x"),
+    "Ki": ("V/(m s)", "integral gain (conditional integration while saturated)"),
+    "Kd": ("V s/m", "derivative gain on de/dt = x1d' - v"),
+    "Kvff": ("V s/m", "velocity feed-forward on x1d'"),
+    "Kaff": ("V s^2/m", "acceleration feed-forward on x1d''"),
+    "wf": ("rad/s", "reference filter bandwidth: (s + wf)^3"),
+}
+_PLANT = (
+    ("A1", "m^2", "cap-side piston area"),
+    ("A2", "m^2", "rod-side annulus area"),
+    ("Vh1", "m^3", "cap-side chamber volume at x = 0 (with hoses)"),
+    ("Vh2", "m^3", "rod-side chamber volume at x = 0 (with hoses)"),
+    ("kq1", "m^3/(s sqrt(Pa) V)", "valve flow gain, chamber 1"),
+    ("kq2", "m^3/(s sqrt(Pa) V)", "valve flow gain, chamber 2"),
+    ("Ps", "Pa", "supply pressure (gauge)"),
+    ("Pr", "Pa", "return pressure (gauge)"),
+    ("J0", "kg m^2", "arm inertia about the joint without payload"),
+    ("a", "m", "joint to base pivot of the cylinder"),
+    ("b", "m", "joint to arm pivot of the cylinder"),
+    ("L0", "m", "pin-to-pin length at x = 0; q(x) = phi(L0 + x) - phi(L0), "
+                "phi(L) = acos((a^2 + b^2 - L^2)/(2 a b))"),
+    ("stroke", "m", "cylinder stroke (x in [0, stroke])"),
+    ("u_max", "V", "valve command saturation +-u_max"),
+)
+
+
+# -- reading -----------------------------------------------------------------------------
+
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def _peek_controller(path: Path) -> str:
+    """The controller named in a gains file (load_gains then checks the whole file)."""
+    try:
+        name = json.loads(path.read_text()).get("controller", "arc1")
+    except (OSError, ValueError, AttributeError):
+        return "arc1"  # let load_gains report the problem with file and line
+    return name if name in ("arc1", "arc2", "pid") else "arc1"
+
+
+def _resolve_params_file(ref: str, gains_path: Path) -> Path:
+    p = Path(ref)
+    if p.is_absolute() or p.exists():
+        return p
+    beside = gains_path.parent / p
+    return beside if beside.exists() else p
+
+
+def _validated_flag(doc: dict, path) -> bool:
+    v = doc.get("validated", False)  # missing: not validated (the bundled paper gains)
+    if not isinstance(v, bool):
+        raise io.InputError(f"expected true or false, got {v!r}", path, "validated")
+    return v
+
+
+def _plant_source(doc: dict, gains_path: Path, params_path):
+    """(PlantParams, description of where they came from, sha256 or None)."""
+    if params_path is not None:
+        p = Path(params_path)
+        return io.load_params(p), str(p), _sha256(p) if p.is_file() else None
+    prov = doc.get("provenance") or {}
+    ref = prov.get("params_file") if isinstance(prov, dict) else None
+    if not ref:
+        return io.load_params(None), "bundled defaults (data/plant_params.json)", None
+    if not isinstance(ref, str):
+        raise io.InputError(f"expected a file name, got {ref!r}", gains_path,
+                            "provenance.params_file")
+    p = _resolve_params_file(ref, gains_path)
+    if not p.is_file():
+        raise io.InputError(f"names the parameter file {ref!r}, which is not found (looked in "
+                            f"the current folder and beside the gains file); pass --params",
+                            gains_path, "provenance.params_file")
+    digest = _sha256(p)
+    recorded = next((prov[k] for k in ("params_sha256", "params_hash") if k in prov), None)
+    if isinstance(recorded, str) and re.fullmatch(r"(sha256:)?[0-9a-fA-F]{64}", recorded):
+        if recorded.split(":")[-1].lower() != digest:
+            raise io.InputError(f"the parameter file {str(p)!r} changed since the gains were "
+                                f"tuned (sha256 differs from the recorded one); pass --params "
+                                f"to export against a file explicitly", gains_path,
+                                "provenance.params_sha256")
+    return io.load_params(p), str(p), digest
+
+
+def _floats(a):
+    a = np.asarray(a, dtype=float)
+    return [_floats(r) for r in a] if a.ndim > 1 else [float(v) for v in a]
+
+
+def scaled_constants(p) -> list:
+    """The scaled-model constants of spec section 2 (as ``controllers.arc.scaled_model``),
+    in plain float64 arithmetic."""
+    k = p.kq1 * SC4 * math.sqrt(SC3)
+    return [
+        ("Ac", p.A2 / p.A1, "-", "A2/A1"),
+        ("kqc", p.kq2 / p.kq1, "-", "kq2/kq1"),
+        ("kv", p.Vh2 / p.Vh1, "-", "Vh2/Vh1"),
+        ("Ah1", p.A1 / p.Vh1, "1/m", "A1/Vh1; h1 = 1/(1 + Ah1 x1)"),
+        ("Ah2", p.A2 / p.Vh1, "1/m", "A2/Vh1; h2 = 1/(kv - Ah2 x1)"),
+        ("A1b", p.A1 / k, "s/m", "A1/(kq1 Sc4 sqrt(Sc3))"),
+        ("A2b", p.A2 / k, "s/m", "A2/(kq1 Sc4 sqrt(Sc3))"),
+        ("Psb", p.Ps / SC3, "-", "Ps/Sc3"),
+        ("Prb", p.Pr / SC3, "-", "Pr/Sc3"),
+    ]
+
+
+def build_export(gains_path, params_path=None, Ts: float | None = None,
+                 force: bool = False) -> list:
+    """Read a gains file (and its plant) and return the list of :class:`Entry` to export.
+
+    The plant constants come from ``params_path`` if given, else from the file named by the
+    gains file's ``provenance.params_file`` (checked against ``provenance.params_sha256``
+    when recorded), else from the bundled defaults. ``Ts`` defaults to the file's
+    ``Ts_s`` (top level or in provenance), else 1 ms. Raises :class:`InputError` for bad
+    input and for gains that are not validated unless ``force``.
+    """
+    gains_path = Path(gains_path)
+    controller, gains, doc = io.load_gains(gains_path, _peek_controller(gains_path))
+    validated = _validated_flag(doc, gains_path)
+    if not validated and not force:
+        why = ("has no 'validated' flag (for example the bundled paper gains)"
+               if "validated" not in doc else "is marked \"validated\": false")
+        raise io.InputError(f"refusing to export: the gains file {why}; gains that have not "
+                            f"passed the validation gate ('hydroarc tune') must not reach a "
+                            f"target unnoticed. Pass --force to export them anyway",
+                            gains_path, "validated")
+    prov = doc.get("provenance") or {}
+    if Ts is None:
+        Ts = doc.get("Ts_s", prov.get("Ts_s") if isinstance(prov, dict) else None) or DEFAULT_TS
+    if isinstance(Ts, bool) or not isinstance(Ts, (int, float)) or not (
+            math.isfinite(Ts) and Ts > 0):
+        raise io.InputError(f"Ts must be a number of seconds > 0, got {Ts!r}", gains_path, "Ts_s")
+    Ts = float(Ts)
+    params, params_src, params_sha = _plant_source(doc, gains_path, params_path)
+
+    E = Entry
+    out = [
+        E("meta", "format", EXPORT_FORMAT, "", "what this file is"),
+        E("meta", "version", 1, "", "export format version"),
+        E("meta", "controller", controller, "", "arc1: ARC with time-varying inertia; arc2: "
+          "constant inertia; pid: PID + feed-forward"),
+        E("meta", "validated", bool(validated), "", "passed the tuner's held-out validation"),
+        E("meta", "forced", bool(force and not validated), "",
+          "exported with --force despite not being validated"),
+        E("meta", "Ts", float(Ts), "s", "control period (zero-order hold on u_V)"),
+    ]
+    wf = float(gains.wf)
+    if controller in ("arc1", "arc2"):
+        for name, unit, desc in _ARC_GAINS:
+            scaled = " (paper's scaled units, spec section 2)" if name[0] == "k" else ""
+            out.append(E("gains", name, float(getattr(gains, name)), unit, desc + scaled))
+        out += [
+            E("adaptation", "gamma", [float(v) for v in gains.gamma], "per theta unit",
+              "diagonal adaptation rates Gamma; 0 freezes that estimate; " + _THETA_NOTE),
+            E("adaptation", "theta0", [float(v) for v in gains.theta0], "per theta unit",
+              "initial estimates theta_hat(0)"),
+            E("adaptation", "theta_min", [float(v) for v in gains.theta_min], "per theta unit",
+              "projection lower bounds (Euler step of Gamma tau, then clip)"),
+            E("adaptation", "theta_max", [float(v) for v in gains.theta_max], "per theta unit",
+              "projection upper bounds"),
+            E("scaling", "Sc3", float(SC3), "Pa", "pressure scaling: x3 = p1/Sc3, x4 = p2/Sc3"),
+            E("scaling", "Sc4", float(SC4), "V", "valve scaling: u = xv/Sc4; u_V = Sc4 u"),
+        ]
+    else:
+        for name in gains._fields:
+            unit, desc = _PID_UNITS[name]
+            out.append(E("gains", name, float(getattr(gains, name)), unit, desc))
+    A, B = filter_matrices(wf)
+    Ad, Bd = discretize(wf, Ts)
+    state = "state r = [x1d, x1d', x1d''] (m, m/s, m/s^2), input xLd (m)"
+    out += [
+        E("reference_filter", "A", _floats(A), "1/s^k", "continuous r' = A r + B xLd; " + state
+          + "; row 2 gives x1d''' = A[2] r + B[2] xLd"),
+        E("reference_filter", "B", _floats(B), "1/s^3", "continuous input vector"),
+        E("reference_filter", "Ad", _floats(Ad), "-", "r[k+1] = Ad r[k] + Bd xLd[k] "
+          "(exact zero-order-hold discretisation at Ts)"),
+        E("reference_filter", "Bd", _floats(Bd), "-", "discrete input vector"),
+    ]
+    for name, unit, desc in _PLANT:
+        out.append(E("plant", name, float(getattr(params, name)), unit, desc))
+    if controller in ("arc1", "arc2"):
+        for name, v, unit, desc in scaled_constants(params):
+            out.append(E("derived", name, float(v), unit, desc + " (scaled model, spec 2)"))
+    provenance = {
+        "gains_file": str(gains_path), "gains_sha256": _sha256(gains_path),
+        "params_source": params_src, "params_sha256": params_sha,
+        "exported_by": f"hydroarc_jax {__version__}",
+        "export_date": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        "tuning": prov if isinstance(prov, dict) else {"value": prov},
+    }
+    out.append(E("provenance", "provenance", provenance, "", "where these numbers came from"))
+    if doc.get("validation") is not None:
+        out.append(E("validation", "validation", doc["validation"], "",
+                     "the validation gate's numbers, as recorded by the tuner"))
+    return out
+
+
+# -- rendering ---------------------------------------------------------------------------
+
+def _num(v: float) -> str:
+    """repr: the shortest decimal that reads back to the same float64."""
+    if not math.isfinite(v):
+        raise ValueError(f"cannot export the non-finite value {v!r}")
+    return repr(float(v))
+
+
+def to_json(entries) -> str:
+    doc, units, desc = {}, {}, {}
+    for e in entries:
+        if e.section in ("provenance", "validation"):
+            doc[e.section] = e.value
+            continue
+        if e.section == "meta":
+            doc[e.name] = e.value
+        else:
+            doc.setdefault(e.section, {})[e.name] = e.value
+        key = e.name if e.section == "meta" else f"{e.section}.{e.name}"
+        if e.unit:
+            units[key] = e.unit
+        desc[key] = e.description
+    doc["units"] = units
+    doc["descriptions"] = desc
+    # Python's json writes repr floats: exact round trip.
+    return json.dumps(io.to_jsonable(doc), indent=2, allow_nan=False) + "\n"
+
+
+_BARE_KEY = re.compile(r"^[A-Za-z0-9_-]+$")
+
+
+def _toml_key(k: str) -> str:
+    return k if _BARE_KEY.match(k) else _toml_value(k)
+
+
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        return _num(v)
+    if isinstance(v, str):
+        # JSON escapes are valid in TOML basic strings; DEL is the one control character
+        # JSON leaves raw and TOML forbids.
+        return json.dumps(v, ensure_ascii=False).replace("\x7f", "\\u007f")
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_value(x) for x in v if x is not None) + "]"
+    if isinstance(v, dict):
+        return "{" + ", ".join(f"{_toml_key(str(k))} = {_toml_value(x)}" for k, x in v.items()
+                               if x is not None) + "}"
+    raise ValueError(f"cannot write {v!r} to TOML")
+
+
+def _toml_comment(text: str) -> str:
+    return " ".join(str(text).split())
+
+
+def _toml_table(lines, prefix, d: dict):
+    """A free-form mapping (provenance, validation): scalars here, sub-mappings as tables;
+    nulls become comments (TOML has no null)."""
+    subs = []
+    for k, v in d.items():
+        if v is None:
+            lines.append(f"# {_toml_comment(k)}: null")
+        elif isinstance(v, dict):
+            subs.append((k, v))
+        else:
+            lines.append(f"{_toml_key(str(k))} = {_toml_value(v)}")
+    for k, v in subs:
+        lines.append("")
+        lines.append(f"[{prefix}.{_toml_key(str(k))}]")
+        _toml_table(lines, f"{prefix}.{_toml_key(str(k))}", v)
+
+
+def to_toml(entries) -> str:
+    by_section = {}
+    for e in entries:
+        by_section.setdefault(e.section, []).append(e)
+    meta = {e.name: e for e in by_section.get("meta", [])}
+    lines = [f"# hydroarc_jax controller export ({meta['controller'].value}); generated, do "
+             f"not edit. Units in the comments; SI unless marked scaled."]
+    for e in by_section.pop("meta"):
+        lines.append(f"{e.name} = {_toml_value(e.value)}  # "
+                     + _toml_comment(f"{e.unit + ': ' if e.unit else ''}{e.description}"))
+    for section, items in by_section.items():
+        lines.append("")
+        if section in ("provenance", "validation"):
+            lines.append(f"# {_toml_comment(items[0].description)}")
+            lines.append(f"[{section}]")
+            val = items[0].value
+            _toml_table(lines, section, val if isinstance(val, dict) else {"value": val})
+            continue
+        lines.append(f"[{section}]")
+        for e in items:
+            lines.append(f"# {_toml_comment(e.description)}")
+            lines.append(f"{e.name} = {_toml_value(e.value)}"
+                         + (f"  # {_toml_comment(e.unit)}" if e.unit else ""))
+    return "\n".join(lines) + "\n"
+
+
+def _c_comment(text) -> str:
+    """Text safe inside a C block comment under -Wall -Werror: printable ASCII only, no
+    comment delimiters, no trigraphs, no line splices."""
+    s = "".join(ch if 32 <= ord(ch) < 127 else "?" for ch in " ".join(str(text).split()))
+    s = s.replace("\\", "/")
+    while "*/" in s or "/*" in s or "??" in s:
+        s = s.replace("*/", "* /").replace("/*", "/ *").replace("??", "? ?")
+    return s
+
+
+def _c_string(text) -> str:
+    s = _c_comment(text).replace('"', "'")
+    return f'"{s}"'
+
+
+def _c_value(v) -> str:
+    if isinstance(v, bool):
+        return "1" if v else "0"
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        s = _num(v)
+        return f"({s})" if s.startswith("-") else s
+    if isinstance(v, str):
+        return _c_string(v)
+    if isinstance(v, (list, tuple)):
+        return "{ " + ", ".join(_c_value(x).strip("()") if isinstance(x, float) else _c_value(x)
+                                for x in v) + " }"
+    raise ValueError(f"cannot write {v!r} to C")
+
+
+def c_macro_name(e: Entry) -> str:
+    prefix = {"meta": "", "gains": "", "adaptation": "", "scaling": "",
+              "reference_filter": "REF_", "plant": "PLANT_", "derived": "SCALED_"}[e.section]
+    return f"HYDROARC_{prefix}{e.name.upper()}"
+
+
+def _flatten(prefix, v, out):
+    if isinstance(v, dict):
+        for k, x in v.items():
+            _flatten(f"{prefix}.{k}" if prefix else str(k), x, out)
+    elif isinstance(v, (list, tuple)) and any(isinstance(x, (dict, list, tuple)) for x in v):
+        for i, x in enumerate(v):
+            _flatten(f"{prefix}[{i}]", x, out)
+    else:
+        out.append((prefix, v))
+    return out
+
+
+def to_c_header(entries) -> str:
+    """A C99 header of macros (scalars, string literals and brace initialisers), e.g.
+    ``static const double gamma[HYDROARC_GAMMA_LEN] = HYDROARC_GAMMA;``."""
+    meta = {e.name: e.value for e in entries if e.section == "meta"}
+    lines = ["/*", f" * hydroarc_jax controller export: {_c_comment(meta['controller'])}."
+             " Generated; do not edit.",
+             " * SI units unless marked scaled (the paper's scaled state space, spec section 2).",
+             " * Arrays are brace initialisers: static const double g[HYDROARC_GAMMA_LEN] ="
+             " HYDROARC_GAMMA;"]
+    if not meta["validated"]:
+        lines.append(" * WARNING: these gains are NOT validated (exported with --force).")
+    for key, v in _flatten("", next(e.value for e in entries if e.section == "provenance"), []):
+        lines.append(f" * provenance {_c_comment(key)}: {_c_comment(v)}")
+    val = [e.value for e in entries if e.section == "validation"]
+    if val:
+        for key, v in _flatten("", val[0], []):
+            lines.append(f" * validation {_c_comment(key)}: {_c_comment(v)}")
+    lines += [" */", "#ifndef HYDROARC_EXPORT_H", "#define HYDROARC_EXPORT_H", ""]
+    section = None
+    for e in entries:
+        if e.section in ("provenance", "validation"):
+            continue
+        if e.section != section:
+            section = e.section
+            lines.append(f"/* --- {section} --- */")
+        name = c_macro_name(e)
+        v = e.value
+        comment = _c_comment(f"{e.unit + ': ' if e.unit else ''}{e.description}")
+        if isinstance(v, list):
+            rows = len(v)
+            if isinstance(v[0], list):
+                lines.append(f"#define {name}_ROWS {rows}")
+                lines.append(f"#define {name}_COLS {len(v[0])}")
+            else:
+                lines.append(f"#define {name}_LEN {rows}")
+        lines.append(f"/* {comment} */")
+        lines.append(f"#define {name} {_c_value(v)}")
+    lines += ["", "#endif /* HYDROARC_EXPORT_H */", ""]
+    return "\n".join(lines)
+
+
+def to_csv(entries) -> str:
+    """One row per number: section, name, index ("" for a scalar, "i" or "i,j"), value,
+    unit, description. Provenance and validation rows hold their flattened keys."""
+    buf = _stdio.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(["section", "name", "index", "value", "unit", "description"])
+
+    def cell(v):
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, float):
+            return _num(v)
+        if v is None:
+            return ""
+        return str(v)
+
+    for e in entries:
+        if e.section in ("provenance", "validation"):
+            for key, v in _flatten("", e.value, []):
+                if isinstance(v, (list, tuple)):
+                    v = json.dumps(io.to_jsonable(v))
+                w.writerow([e.section, key, "", cell(v), "", ""])
+            continue
+        v = e.value
+        if isinstance(v, list):
+            for i, x in enumerate(v):
+                if isinstance(x, list):
+                    for j, y in enumerate(x):
+                        w.writerow([e.section, e.name, f"{i},{j}", cell(y), e.unit, e.description])
+                else:
+                    w.writerow([e.section, e.name, str(i), cell(x), e.unit, e.description])
+        else:
+            w.writerow([e.section, e.name, "", cell(v), e.unit, e.description])
+    return buf.getvalue()
+
+
+RENDERERS = {"json": to_json, "toml": to_toml, "c-header": to_c_header, "csv": to_csv}
+
+
+def render(entries, fmt: str) -> str:
+    try:
+        return RENDERERS[fmt](entries)
+    except KeyError:
+        raise io.InputError(f"unknown format {fmt!r}; valid: {', '.join(FORMATS)}",
+                            field="--format") from None
+
+
+def export_gains(gains_path, fmt: str, out=None, params_path=None, Ts: float | None = None,
+                 force: bool = False) -> str:
+    """Build, render and (if ``out``) atomically write an export. Returns the text.
+
+    Everything is checked and rendered before the file is touched, so bad input or a
+    refused export leaves ``out`` as it was.
+    """
+    if fmt not in FORMATS:
+        raise io.InputError(f"unknown format {fmt!r}; valid: {', '.join(FORMATS)}",
+                            field="--format")
+    text = render(build_export(gains_path, params_path, Ts, force), fmt)
+    if out is not None:
+        out = Path(out)
+        if out.is_dir():
+            raise io.InputError("is a folder; give a file name", path=out)
+        io.write_atomic(out, text)
+    return text

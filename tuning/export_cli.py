@@ -1,0 +1,73 @@
+"""``hydroarc export``: a thin CLI over :func:`tuning.export.export_gains`."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from hydroarc_jax import io
+
+from . import export as ex
+
+DESCRIPTION = """\
+Export a gains file (written by 'hydroarc tune', format of hydroarc_jax.io.save_gains) with
+everything a real-time target needs to run the controller: the gains, Gamma, the theta bounds
+and initial estimates, w2, w3, Sc3, Sc4, Ts, the reference filter (s + wf)^3 continuous (A, B)
+and zero-order-hold discretised at Ts (Ad, Bd), the plant constants the controller uses (A1,
+A2, Vh1, Vh2, kq1, kq2, Ps, Pr, J0, geometry a, b, L0, stroke, u_max), the derived
+scaled-model constants, units, provenance and the validation flag.
+
+The plant constants come from --params if given, else from the parameter file named in the
+gains file's provenance.params_file, else from the bundled defaults. Numbers are written
+exactly (shortest round-trip decimals): parsing the export gives the same float64 values as
+the gains file, to the last bit.
+
+Gains that are not validated ("validated": true missing, e.g. the bundled paper gains) are
+refused with exit code 2 unless --force. Without --out the export goes to stdout; with --out
+the file is written atomically (no half-written file, ever).
+Formats: json; toml (parses with tomllib); c-header (C99 macros, compiles with
+gcc -std=c99 -Wall -Werror); csv (section,name,index,value,unit,description)."""
+
+EXAMPLE = """\
+examples:
+  hydroarc export tuned/gains.json --format c-header --out firmware/hydroarc_gains.h
+  hydroarc export data/gains_arc_paper.json --format toml --force"""
+
+
+def register(sub):
+    p = sub.add_parser("export", help="export gains for a real-time target (json, toml, C, csv)",
+                       description=DESCRIPTION, epilog=EXAMPLE,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("gains", metavar="GAINS.json", help="gains file to export")
+    p.add_argument("--format", choices=ex.FORMATS, default=None,
+                   help="output format (default: from the --out suffix .json/.toml/.h/.csv)")
+    p.add_argument("--out", metavar="FILE", help="output file (default: stdout)")
+    p.add_argument("--params", metavar="FILE",
+                   help="plant parameter JSON (overrides the one named in the gains file)")
+    p.add_argument("--ts", type=float, default=None, metavar="SECONDS",
+                   help="control period Ts (default: the gains file's Ts_s, else 0.001)")
+    p.add_argument("--force", action="store_true",
+                   help="export gains that are not validated (the export records it)")
+    p.set_defaults(func=cmd_export)
+
+
+def cmd_export(args) -> int:
+    fmt = args.format
+    if fmt is None:
+        fmt = ex.SUFFIXES.get(Path(args.out).suffix.lower()) if args.out else None
+        if fmt is None:
+            raise io.InputError(f"give --format ({', '.join(ex.FORMATS)}); it cannot be "
+                                f"inferred from --out", field="--format")
+    if args.ts is not None and not args.ts > 0:
+        raise io.InputError(f"must be > 0, got {args.ts!r}", field="--ts")
+    text = ex.export_gains(args.gains, fmt, out=args.out, params_path=args.params, Ts=args.ts,
+                           force=args.force)
+    if args.out is None:
+        sys.stdout.write(text)
+    else:
+        print(f"wrote {args.out} ({fmt})", file=sys.stderr)
+    if args.force:
+        print("hydroarc export: warning: exported with --force; check the 'validated' flag "
+              "in the output", file=sys.stderr)
+    return 0
