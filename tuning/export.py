@@ -455,7 +455,9 @@ def to_c_header(entries) -> str:
                 lines.append(f"#define {name}_LEN {rows}")
         lines.append(f"/* {comment} */")
         lines.append(f"#define {name} {_c_value(v)}")
-    lines += ["", "#endif /* HYDROARC_EXPORT_H */", ""]
+    # A declaration, so that the header alone is not an empty translation unit (-pedantic).
+    lines += ["", "enum hydroarc_export_info { HYDROARC_EXPORT_FORMAT_VERSION = 1 };", "",
+              "#endif /* HYDROARC_EXPORT_H */", ""]
     return "\n".join(lines)
 
 

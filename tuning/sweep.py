@@ -290,14 +290,15 @@ def evaluate_points(controller: str, points: dict, base_gains, params: PlantPara
                     seeds: Sequence[int] = (0,), chunk_size: int = 64, devices=None,
                     sensor_params: SensorParams = SensorParams(),
                     config: PlantConfig = PlantConfig(), Ts: float = 1e-3,
-                    progress=None) -> dict:
+                    duration: float | None = None, progress=None) -> dict:
     """Run every point of ``points`` (name -> (G,) values; the other gains from
     ``base_gains``) over payloads x seeds for each experiment.
 
     Returns ``{experiment: Metrics}`` with numpy fields of shape (G, P, S). Chunks of
     ``chunk_size`` points per device (``chunk_size x n_devices`` points per call) are
     vmapped and sharded over ``devices`` (default: this process's local devices); every
-    chunk is padded to the same size, so each experiment compiles once. ``progress(n)`` is called after each
+    chunk is padded to the same size, so each experiment compiles once. ``duration``
+    (s) shortens every experiment (quick checks); None runs each one whole. ``progress(n)`` is called after each
     chunk with the number of points done (for a progress bar).
     """
     names = tuple(points)
@@ -317,7 +318,7 @@ def evaluate_points(controller: str, points: dict, base_gains, params: PlantPara
     out = {}
     for exp_name in experiments:
         exp = get_experiment(exp_name)
-        x_ref = jnp.asarray(exp.x_ref(Ts))
+        x_ref = jnp.asarray(exp.x_ref(Ts, duration))
         s0 = plant.initial_state(params, x0=exp.x0)
         noises = jnp.stack([sensors.make_noise(jax.random.PRNGKey(int(s)), x_ref.shape[0])
                             for s in seeds])
@@ -383,6 +384,23 @@ def aggregate(raw: dict) -> dict:
             agg[f"{e}:mean_max_error_m"] = np.asarray(m.max_error).reshape(G, -1).mean(1)
             agg[f"{e}:mean_rms_error_m"] = np.asarray(m.rms_error).reshape(G, -1).mean(1)
     return agg
+
+
+def metric_names(experiments) -> list:
+    """The names :func:`aggregate` produces for these experiments (valid ``rank_by``)."""
+    names = [n for n in METRIC_NAMES if n != "mean_du_rms_V" or "du_rms" in Metrics._fields]
+    if len(experiments) > 1:
+        for e in experiments:
+            names += [f"{e}:mean_max_error_m", f"{e}:mean_rms_error_m"]
+    return names
+
+
+def check_rank_by(rank_by: str, experiments) -> str:
+    valid = metric_names(experiments)
+    if rank_by not in valid:
+        raise io.InputError(f"unknown metric {rank_by!r}; valid: {', '.join(valid)}",
+                            field="--rank-by")
+    return rank_by
 
 
 def best_index(metrics: dict, rank_by: str = DEFAULT_RANK_BY) -> int:
@@ -481,7 +499,7 @@ def sweep_grid(controller: str, grid: dict, fixed: dict | None = None,
                sensor_params: SensorParams = SensorParams(),
                config: PlantConfig = PlantConfig(), Ts: float = 1e-3,
                rank_by: str = DEFAULT_RANK_BY, allow_payload_outside: bool = False,
-               progress: bool = False) -> SweepResult:
+               duration: float | None = None, progress: bool = False) -> SweepResult:
     """Evaluate the cartesian ``grid`` (name -> 1-D values) of gains.
 
     Args:
@@ -496,6 +514,7 @@ def sweep_grid(controller: str, grid: dict, fixed: dict | None = None,
       chunk_size: grid points per device per vmapped call (bounds each device's memory:
         chunk_size x payloads x seeds rollouts in flight per device).
       devices: the devices to shard each chunk over (default ``jax.local_devices()``).
+      duration: run only the first ``duration`` seconds of each experiment (quick checks).
       progress: show a tqdm bar.
 
     Also evaluates the paper's point (the bundled default gains, unchanged) on the same
@@ -508,6 +527,7 @@ def sweep_grid(controller: str, grid: dict, fixed: dict | None = None,
     check_grid(controller, grid, fixed)
     payloads_kg = check_payloads(payloads_kg, allow_payload_outside)
     experiments = check_experiments(experiments)
+    check_rank_by(rank_by, experiments)
     seeds = [int(s) for s in seeds]
     if not seeds:
         raise io.InputError("need at least one noise seed", field="--seeds")
@@ -525,7 +545,7 @@ def sweep_grid(controller: str, grid: dict, fixed: dict | None = None,
         full = {n: np.append(full[n], reference_values[n]) for n in names}
     kw = dict(params=params, payloads_kg=payloads_kg, experiments=experiments, seeds=seeds,
               chunk_size=chunk_size, devices=devices, sensor_params=sensor_params,
-              config=config, Ts=Ts)
+              config=config, Ts=Ts, duration=duration)
 
     bar = None
     if progress:
@@ -558,7 +578,7 @@ def sweep_grid(controller: str, grid: dict, fixed: dict | None = None,
         "chunk_size": int(chunk_size),
     }
     settings = {
-        "Ts_s": Ts, "sensor_params": dict(sensor_params._asdict()),
+        "Ts_s": Ts, "duration_s": duration, "sensor_params": dict(sensor_params._asdict()),
         "valve_order": config.valve_order, "n_substeps": config.n_substeps,
     }
     return summarize(controller, grid, fixed, base, points, raw, payloads_kg, experiments,

@@ -69,6 +69,8 @@ def register(sub):
                    help="grid points per device per vmapped call; bounds memory (default: 32)")
     p.add_argument("--rank-by", default=sw.DEFAULT_RANK_BY,
                    help="aggregated metric that picks the best point (default: %(default)s)")
+    p.add_argument("--duration", type=float, default=None, metavar="SECONDS",
+                   help="simulate only the first SECONDS of each experiment (quick check)")
     p.add_argument("--no-plots", action="store_true", help="skip the heatmaps")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
     p.set_defaults(func=cmd_sweep)
@@ -92,8 +94,11 @@ def _parse(args):
     payloads, warnings = sw.parse_payloads(args.payloads_kg, args.allow_payload_outside)
     experiments = sw.check_experiments([e.strip() for e in args.experiments.split(",")
                                         if e.strip()])
+    sw.check_rank_by(args.rank_by, experiments)
     if args.seeds < 1:
         raise io.InputError(f"must be >= 1, got {args.seeds}", field="--seeds")
+    if args.duration is not None and not args.duration >= 0.01:
+        raise io.InputError(f"must be >= 0.01 s, got {args.duration!r}", field="--duration")
     if args.chunk_size < 1:
         raise io.InputError(f"must be >= 1, got {args.chunk_size}", field="--chunk-size")
     out = Path(args.out)
@@ -120,7 +125,7 @@ def cmd_sweep(args) -> int:
                         experiments=experiments, params=params, base_gains=base,
                         seeds=range(args.seeds), chunk_size=args.chunk_size,
                         rank_by=args.rank_by, allow_payload_outside=args.allow_payload_outside,
-                        progress=True)
+                        duration=args.duration, progress=True)
     paths = write_sweep_outputs(res, out, params_file=args.params, plots=not args.no_plots)
     b = res.best_index
     key = res.rank_by

@@ -1,0 +1,337 @@
+"""hydroarc export: every format parses back to the gains file's float64 values bit for bit,
+the C header compiles under -std=c99 -Wall -Werror, the reference filter matches scipy,
+non-validated gains are refused, and no file is ever half-written."""
+
+from __future__ import annotations
+
+import csv
+import io as _stdio
+import json
+import math
+import re
+import shutil
+import subprocess
+import tomllib
+
+import numpy as np
+import pytest
+import scipy.signal
+from hypothesis import given, settings, strategies as st
+
+import hydroarc_jax  # noqa: F401
+from hydroarc_jax import io
+from hydroarc_jax.cli import main
+from hydroarc_jax.controllers import SC3, SC4
+from hydroarc_jax.controllers.arc import scaled_model
+from hydroarc_jax.params import ArcGains, PidGains
+from tuning import export as ex
+
+GCC = shutil.which("gcc")
+NASTY = 'end */ of /* comment ??= trigraph \\ back"slash ünïcødé \x7f del \n newline'
+
+
+def odd_gains(seed=0) -> ArcGains:
+    """Gains whose decimals do not terminate (1/3, 0.1 + 0.2 ...): a real round-trip test."""
+    rng = np.random.default_rng(seed)
+    r = lambda lo, hi: float(rng.uniform(lo, hi))  # noqa: E731
+    return ArcGains(
+        kp=1 / 3 * 57, k2s=0.1 + 0.2 + 18, k3s=r(5, 40),
+        gamma=(r(0, 0.05), r(0, 0.5), 0.0, 0.0, 0.0, 0.0),
+        theta0=(0.7 + 1e-17, r(-0.05, 0.05), 1.0, 0.0, 0.0, 0.0),
+        theta_min=(0.3, -0.1, 0.5, 0.0, 0.0, 0.0), theta_max=(1.05, 0.1, 1.5, 1.0, 1.0, 1.0),
+        w2=math.pi / 3, w3=math.e, wf=r(30, 80))
+
+
+def odd_params():
+    p = io.load_params()
+    return p._replace(A1=p.A1 * (1 + 1 / 3e3), kq1=p.kq1 * 1.0000000000000002, J0=78.69 / 7 * 7.1,
+                      a=0.8 + 1e-9)
+
+
+@pytest.fixture
+def files(tmp_path):
+    params_file = tmp_path / "params.json"
+    io.save_params(params_file, odd_params())
+    gains_file = tmp_path / "gains.json"
+    io.save_gains(gains_file, "arc1", odd_gains(), validated=True,
+                  validation={"held_out_mean_max_error_m": {"initial": 0.005, "tuned": 0.003},
+                              "note": NASTY, "cases": [{"payload_kg": 7.5}, None]},
+                  provenance={"params_file": str(params_file), "objective": "mean",
+                              "seeds": [0, 1], "nothing": None, "text": NASTY})
+    return gains_file, params_file
+
+
+def expected_numbers(gains: ArcGains, params, Ts=1e-3) -> dict:
+    out = {f"gains.{k}": float(getattr(gains, k)) for k in ("kp", "k2s", "k3s", "w2", "w3", "wf")}
+    for k in ("gamma", "theta0", "theta_min", "theta_max"):
+        out[f"adaptation.{k}"] = [float(v) for v in getattr(gains, k)]
+    out.update({f"plant.{k}": float(getattr(params, k)) for k in
+                ("A1", "A2", "Vh1", "Vh2", "kq1", "kq2", "Ps", "Pr", "J0", "a", "b", "L0",
+                 "stroke", "u_max")})
+    out["scaling.Sc3"], out["scaling.Sc4"], out["Ts"] = SC3, SC4, Ts
+    return out
+
+
+def bits(v):
+    return [bits(x) for x in v] if isinstance(v, list) else float(v).hex()
+
+
+def check_numbers(get, expected):
+    for key, want in expected.items():
+        assert bits(get(key)) == bits(want), key
+
+
+def _json_get(doc):
+    def get(key):
+        if "." not in key:
+            return doc[key]
+        sec, name = key.split(".")
+        return doc[sec][name]
+    return get
+
+
+# -- round trips -------------------------------------------------------------------------
+
+
+def test_json_round_trip_is_bit_exact(files):
+    gains_file, params_file = files
+    doc = json.loads(ex.export_gains(gains_file, "json"))
+    check_numbers(_json_get(doc), expected_numbers(odd_gains(), odd_params()))
+    assert doc["validated"] is True and doc["forced"] is False and doc["controller"] == "arc1"
+    assert doc["units"]["plant.kq1"] == "m^3/(s sqrt(Pa) V)" and doc["units"]["Ts"] == "s"
+    assert doc["provenance"]["params_source"] == str(params_file)
+    assert doc["provenance"]["tuning"]["objective"] == "mean"
+    assert doc["validation"]["held_out_mean_max_error_m"]["tuned"] == 0.003
+
+
+def test_toml_parses_with_tomllib_and_is_bit_exact(files):
+    gains_file, _ = files
+    text = ex.export_gains(gains_file, "toml")
+    doc = tomllib.loads(text)
+    check_numbers(_json_get(doc), expected_numbers(odd_gains(), odd_params()))
+    assert doc["validated"] is True
+    assert doc["provenance"]["tuning"]["text"] == NASTY  # strings survive TOML escaping
+    assert doc["validation"]["note"] == NASTY
+    assert "nothing" not in doc["provenance"]["tuning"]  # TOML has no null
+    assert re.search(r"^kq1 = .*# m\^3/\(s sqrt\(Pa\) V\)$", text, re.M)  # units in comments
+    np.testing.assert_array_equal(doc["reference_filter"]["Ad"],
+                                  json.loads(ex.export_gains(gains_file, "json"))
+                                  ["reference_filter"]["Ad"])
+
+
+def test_csv_round_trip_is_bit_exact(files):
+    gains_file, _ = files
+    rows = list(csv.DictReader(_stdio.StringIO(ex.export_gains(gains_file, "csv"))))
+    table = {}
+    for r in rows:
+        key = r["name"] if r["section"] == "meta" else f"{r['section']}.{r['name']}"
+        if r["index"] == "":
+            table[key] = r["value"]
+        else:
+            table.setdefault(key, []).append(float(r["value"]))
+
+    def get(key):
+        v = table[key]
+        return v if isinstance(v, list) else float(v)
+
+    check_numbers(get, expected_numbers(odd_gains(), odd_params()))
+    assert table["validated"] == "true"
+    units = {f"{r['section']}.{r['name']}": r["unit"] for r in rows}
+    assert units["plant.A1"] == "m^2"
+
+
+@given(values=st.lists(st.floats(min_value=1e-12, max_value=1e6, allow_subnormal=False),
+                       min_size=6, max_size=6))
+@settings(max_examples=25, deadline=None)
+def test_any_float64_survives_every_text_format(tmp_path_factory, values):
+    tmp = tmp_path_factory.mktemp("h")
+    g = ArcGains(kp=values[0], k2s=values[1], k3s=values[2], w2=values[3], w3=values[4],
+                 wf=values[5] % 500 + 1.0)
+    path = tmp / "g.json"
+    io.save_gains(path, "arc1", g, validated=True)
+    exp = {f"gains.{k}": float(getattr(g, k)) for k in ("kp", "k2s", "k3s", "w2", "w3", "wf")}
+    check_numbers(_json_get(json.loads(ex.export_gains(path, "json"))), exp)
+    check_numbers(_json_get(tomllib.loads(ex.export_gains(path, "toml"))), exp)
+
+
+@pytest.mark.skipif(GCC is None, reason="gcc not installed")
+def test_c_header_compiles_and_holds_the_exact_bits(files, tmp_path):
+    gains_file, _ = files
+    header = tmp_path / "hydroarc_gains.h"
+    assert main(["export", str(gains_file), "--format", "c-header", "--out", str(header)]) == 0
+    flags = ["-std=c99", "-Wall", "-Werror", "-pedantic"]
+    subprocess.run([GCC, *flags, "-fsyntax-only", "-x", "c", str(header)], check=True,
+                   capture_output=True)
+    # Instantiate every numeric macro and print its bits with %a.
+    text = header.read_text()
+    names = re.findall(r"^#define (HYDROARC_\w+) (.+)$", text, re.M)
+    body = []
+    for name, value in names:
+        if value.startswith('"') or name.endswith(("_LEN", "_ROWS", "_COLS")) or name in (
+                "HYDROARC_EXPORT_H", "HYDROARC_VERSION", "HYDROARC_VALIDATED", "HYDROARC_FORCED"):
+            continue
+        if value.startswith("{ {"):
+            body.append(f"{{ static const double m[{name}_ROWS][{name}_COLS] = {name};"
+                        f" for (int i = 0; i < {name}_ROWS; i++) for (int j = 0; j < {name}_COLS;"
+                        f" j++) printf(\"{name} %d,%d %a\\n\", i, j, m[i][j]); }}")
+        elif value.startswith("{"):
+            body.append(f"{{ static const double v[{name}_LEN] = {name};"
+                        f" for (int i = 0; i < {name}_LEN; i++)"
+                        f" printf(\"{name} %d %a\\n\", i, v[i]); }}")
+        else:
+            body.append(f'printf("{name} - %a\\n", (double)({name}));')
+    src = tmp_path / "use.c"
+    src.write_text('#include <stdio.h>\n#include "hydroarc_gains.h"\nint main(void) {\n'
+                   + "\n".join(body) + '\nprintf("HYDROARC_VALIDATED - %d\\n", HYDROARC_VALIDATED);\n'
+                   'printf("HYDROARC_CONTROLLER - %s\\n", HYDROARC_CONTROLLER);\nreturn 0;\n}\n')
+    exe = tmp_path / "use"
+    subprocess.run([GCC, *flags, "-o", str(exe), str(src), "-I", str(tmp_path)], check=True,
+                   capture_output=True)
+    out = subprocess.run([str(exe)], check=True, capture_output=True, text=True).stdout
+    got = {}
+    for line in out.splitlines():
+        name, idx, val = line.split(" ")
+        got.setdefault(name, {})[idx] = val
+    assert got["HYDROARC_VALIDATED"]["-"] == "1" and got["HYDROARC_CONTROLLER"]["-"] == "arc1"
+    doc = json.loads(ex.export_gains(gains_file, "json"))
+    macro = {e.section + "." + e.name: ex.c_macro_name(e) for e in ex.build_export(gains_file)
+             if e.section not in ("provenance", "validation")}
+    n_checked = 0
+    for key, want in expected_numbers(odd_gains(), odd_params()).items():
+        name = macro[key if "." in key else "meta." + key]
+        if isinstance(want, list):
+            for i, w in enumerate(want):
+                assert float.fromhex(got[name][str(i)]) == w, (key, i)
+        else:
+            assert float.fromhex(got[name]["-"]) == want, key
+        n_checked += 1
+    for i, row in enumerate(doc["reference_filter"]["Ad"]):
+        for j, w in enumerate(row):
+            assert float.fromhex(got["HYDROARC_REF_AD"][f"{i},{j}"]) == w
+    assert n_checked >= 20
+
+
+# -- contents ----------------------------------------------------------------------------
+
+
+def test_reference_filter_matches_scipy_zoh(files):
+    gains_file, _ = files
+    doc = json.loads(ex.export_gains(gains_file, "json", Ts=2e-3))
+    wf = odd_gains().wf
+    A = np.array(doc["reference_filter"]["A"])
+    np.testing.assert_array_equal(A[2], [-wf**3, -3 * wf**2, -3 * wf])
+    np.testing.assert_array_equal(doc["reference_filter"]["B"], [0, 0, wf**3])
+    Ad, Bd, *_ = scipy.signal.cont2discrete((A, np.array(doc["reference_filter"]["B"])[:, None],
+                                             np.eye(3), np.zeros((3, 1))), 2e-3, method="zoh")
+    np.testing.assert_allclose(doc["reference_filter"]["Ad"], Ad, rtol=1e-12, atol=1e-12)
+    # Same absolute tolerance as Ad: the core's jax expm differs from scipy's by ~1e-13 in
+    # the small Bd[0] (~4e-4, a few 1e-10 relative), which is below a microradian of anything.
+    np.testing.assert_allclose(doc["reference_filter"]["Bd"], Bd[:, 0], rtol=1e-12, atol=1e-12)
+    # The discrete filter has unit DC gain: x1d -> xLd at rest.
+    Adj, Bdj = np.array(doc["reference_filter"]["Ad"]), np.array(doc["reference_filter"]["Bd"])
+    np.testing.assert_allclose(np.linalg.solve(np.eye(3) - Adj, Bdj), [1, 0, 0], atol=1e-8)
+    assert doc["Ts"] == 2e-3
+
+
+def test_derived_constants_match_the_controller(files):
+    gains_file, _ = files
+    doc = json.loads(ex.export_gains(gains_file, "json"))
+    sm = scaled_model(odd_params())
+    for k, v in doc["derived"].items():
+        np.testing.assert_allclose(v, float(getattr(sm, k)), rtol=1e-15, err_msg=k)
+
+
+def test_plant_source_order(files, tmp_path):
+    gains_file, params_file = files
+    # 1. provenance.params_file
+    doc = json.loads(ex.export_gains(gains_file, "json"))
+    assert doc["plant"]["A1"] == odd_params().A1 != io.load_params().A1
+    # 2. --params overrides it
+    other = tmp_path / "other.json"
+    io.save_params(other, io.load_params()._replace(J0=80.5))
+    doc = json.loads(ex.export_gains(gains_file, "json", params_path=other))
+    assert doc["plant"]["J0"] == 80.5 and doc["provenance"]["params_source"] == str(other)
+    # 3. no params_file: the bundled defaults
+    plain = tmp_path / "plain.json"
+    io.save_gains(plain, "arc1", ArcGains(), validated=True)
+    doc = json.loads(ex.export_gains(plain, "json"))
+    assert doc["plant"] == {k: float(getattr(io.load_params(), k)) for k in doc["plant"]}
+    # a relative params_file resolves beside the gains file
+    rel = tmp_path / "rel.json"
+    io.save_gains(rel, "arc1", ArcGains(), validated=True,
+                  provenance={"params_file": params_file.name})
+    assert json.loads(ex.export_gains(rel, "json"))["plant"]["A1"] == odd_params().A1
+
+
+def test_params_hash_mismatch_and_missing_file(files, tmp_path):
+    gains_file, params_file = files
+    digest = ex._sha256(params_file)
+    good = tmp_path / "hashed.json"
+    io.save_gains(good, "arc1", ArcGains(), validated=True,
+                  provenance={"params_file": str(params_file), "params_sha256": digest})
+    ex.export_gains(good, "json")
+    io.save_params(params_file, io.load_params())  # the file changed after tuning
+    with pytest.raises(io.InputError, match="changed since the gains were tuned"):
+        ex.export_gains(good, "json")
+    gone = tmp_path / "gone.json"
+    io.save_gains(gone, "arc1", ArcGains(), validated=True,
+                  provenance={"params_file": str(tmp_path / "missing.json")})
+    with pytest.raises(io.InputError, match="pass --params"):
+        ex.export_gains(gone, "json")
+
+
+def test_pid_export(tmp_path):
+    path = tmp_path / "pid.json"
+    io.save_gains(path, "pid", PidGains(Kp=123.4 + 1 / 3), validated=True)
+    doc = json.loads(ex.export_gains(path, "json"))
+    assert doc["controller"] == "pid" and doc["gains"]["Kp"] == 123.4 + 1 / 3
+    assert doc["units"]["gains.Kp"] == "V/m" and "adaptation" not in doc
+    if GCC:
+        h = tmp_path / "pid.h"
+        ex.export_gains(path, "c-header", out=h)
+        subprocess.run([GCC, "-std=c99", "-Wall", "-Werror", "-fsyntax-only", "-x", "c", str(h)],
+                       check=True)
+    tomllib.loads(ex.export_gains(path, "toml"))
+
+
+# -- refusal and atomic writes -----------------------------------------------------------
+
+
+def test_bundled_paper_gains_are_refused_without_force(tmp_path, capsys):
+    paper = io.data_path("gains_arc_paper.json")
+    out = tmp_path / "x.h"
+    assert main(["export", str(paper), "--format", "c-header", "--out", str(out)]) == 2
+    assert "validated" in capsys.readouterr().err and not out.exists()
+    assert main(["export", str(paper), "--format", "c-header", "--out", str(out), "--force"]) == 0
+    text = out.read_text()
+    assert "#define HYDROARC_VALIDATED 0" in text and "NOT validated" in text
+    assert "#define HYDROARC_FORCED 1" in text
+
+
+def test_refused_or_bad_export_leaves_the_old_file(tmp_path, capsys):
+    bad = tmp_path / "bad.json"
+    io.save_gains(bad, "arc1", ArcGains(), validated=False)
+    out = tmp_path / "gains.toml"
+    out.write_text("old content\n")
+    assert main(["export", str(bad), "--out", str(out)]) == 2  # format from the suffix
+    assert out.read_text() == "old content\n"
+    doc = json.loads(bad.read_text())
+    doc["validated"] = "yes"
+    bad.write_text(json.dumps(doc))
+    assert main(["export", str(bad), "--out", str(out), "--force"]) == 2
+    assert "expected true or false" in capsys.readouterr().err
+    assert main(["export", str(tmp_path / "nope.json"), "--format", "json"]) == 2
+    assert main(["export", str(bad), "--out", str(tmp_path / "x.bin")]) == 2  # no format
+    assert out.read_text() == "old content\n"
+    good = tmp_path / "good.json"
+    io.save_gains(good, "arc1", ArcGains(), validated=True)
+    assert main(["export", str(good), "--out", str(out)]) == 0
+    assert tomllib.loads(out.read_text())["validated"] is True
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.json", "gains.toml", "good.json"]
+
+
+def test_stdout_export(tmp_path, capsys):
+    good = tmp_path / "good.json"
+    io.save_gains(good, "arc1", ArcGains(), validated=True)
+    assert main(["export", str(good), "--format", "json"]) == 0
+    assert json.loads(capsys.readouterr().out)["gains"]["kp"] == 19.0
