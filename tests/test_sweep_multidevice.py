@@ -38,21 +38,30 @@ SCRIPT = textwrap.dedent("""
 """)
 
 
-def _run(n_devices: int, out: Path) -> dict:
+def _start(n_devices: int, out: Path) -> subprocess.Popen:
     env = dict(os.environ)
     env["XLA_FLAGS"] = f"--xla_force_host_platform_device_count={n_devices}"
     env["JAX_PLATFORMS"] = "cpu"
     env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
-    proc = subprocess.run([sys.executable, "-c", SCRIPT, str(out)], env=env, cwd=ROOT,
-                          capture_output=True, text=True, timeout=600)
-    assert proc.returncode == 0, proc.stderr[-3000:]
+    return subprocess.Popen([sys.executable, "-c", SCRIPT, str(out)], env=env, cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def _finish(proc: subprocess.Popen, out: Path) -> dict:
+    _, err = proc.communicate(timeout=600)
+    assert proc.returncode == 0, err[-3000:]
     with np.load(out) as z:
         return {k: z[k] for k in z.files}
 
 
+def _run(n_devices: int, out: Path) -> dict:
+    return _finish(_start(n_devices, out), out)
+
+
 def test_two_devices_equal_one_device(tmp_path):
-    one = _run(1, tmp_path / "one.npz")
-    two = _run(2, tmp_path / "two.npz")
+    # Both runs at once: each compiles for a while, and the machine has two cores.
+    p1, p2 = _start(1, tmp_path / "one.npz"), _start(2, tmp_path / "two.npz")
+    one, two = _finish(p1, tmp_path / "one.npz"), _finish(p2, tmp_path / "two.npz")
     assert int(one["jax_devices"]) == 1 and int(one["n_devices"]) == 1
     assert int(two["jax_devices"]) == 2 and int(two["n_devices"]) == 2
     assert one["max_error"].shape == (6, 2, 2)

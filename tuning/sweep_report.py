@@ -75,7 +75,7 @@ def json_document(res: SweepResult, params_file=None) -> dict:
                  "gains": gains_doc["gains"],
                  "any_point_without_divergence": bool(
                      (np.asarray(res.metrics["diverged_fraction"]) == 0).any())},
-        "reference": {"label": "paper's gains (bundled defaults)",
+        "reference": {"label": reference_label(res.controller) + " gains (bundled defaults)",
                       "values": res.reference_values, "metrics": ref},
         "best_over_reference": {res.rank_by: ratio},
         "timing": res.timing,
@@ -84,6 +84,12 @@ def json_document(res: SweepResult, params_file=None) -> dict:
         "points": [res.row(i) for i in range(G)],
     }
     return _finite_or_none(io.to_jsonable(doc))
+
+
+def reference_label(controller: str) -> str:
+    """What the reference point is: the paper's gains for the ARC, the bundled classical
+    PID+FF gains for the PID."""
+    return "paper" if controller in ("arc1", "arc2") else "default PID"
 
 
 def _edges(axis: np.ndarray) -> np.ndarray:
@@ -117,10 +123,13 @@ def heatmaps(res: SweepResult) -> dict:
             ax.plot(ax_vals[diverged], y[diverged], "x", color="red", label="diverged")
             ax.plot(ax_vals[best_idx[0]], y[best_idx[0]], "*", ms=14, color="gold",
                     mec="k", label="best")
-            ax.axvline(res.reference_values[n], color="grey", ls="--", label="paper")
+            ax.axvline(res.reference_values[n], color="grey", ls="--",
+                       label=reference_label(res.controller))
             ax.set_xlabel(n)
             ax.set_title(f"{title}" + (f" [{unit}]" if unit else ""), fontsize=9)
         axs[0].legend(fontsize=7)
+        fig.suptitle(f"{res.controller} sweep over {n}; scenarios: {', '.join(res.experiments)},"
+                     f" payloads {res.payloads_kg} kg", fontsize=9)
         fig.tight_layout()
         out[f"sweep_{n}.png"] = _png(fig, plt)
         return out
@@ -156,17 +165,21 @@ def heatmaps(res: SweepResult) -> dict:
             inside = xj[0] <= rj <= xj[-1] and xi[0] <= ri <= xi[-1]
             if inside:
                 ax.plot(rj, ri, "o", ms=9, mfc="white", mec="k",
-                        label=f"paper ({ri:g}, {rj:g})")
+                        label=f"{reference_label(res.controller)} ({ri:g}, {rj:g})")
             ax.set_xlabel(nj)
             ax.set_ylabel(ni)
-            ax.set_title(title + ("" if inside else " (paper point outside)"), fontsize=9)
-        axs[0].legend(fontsize=7, loc="best")
+            ax.set_title(title + ("" if inside else
+                                  f" ({reference_label(res.controller)} point outside)"),
+                         fontsize=9)
+        handles, labels = axs[0].get_legend_handles_labels()
+        fig.legend(handles, labels, loc="lower center", ncol=len(labels), fontsize=8,
+                   frameon=False)
         sup = f"{res.controller} sweep: {ni} x {nj}"
         if held:
             sup += "  (held at best: " + ", ".join(f"{k}={v:g}" for k, v in held.items()) + ")"
         sup += f"; scenarios: {', '.join(res.experiments)}, payloads {res.payloads_kg} kg"
         fig.suptitle(sup, fontsize=9)
-        fig.tight_layout()
+        fig.tight_layout(rect=(0, 0.06, 1, 1))  # room for the legend below
         out[f"heatmap_{ni}_{nj}.png"] = _png(fig, plt)
     return out
 
