@@ -1,0 +1,311 @@
+"""Dynamic stage: output-error fit of the differentiable plant over multiple-shooting segments.
+
+The core plant (``hydroarc_jax.plant.step``, the same RK4 and valve the simulator uses) is
+driven by the logged valve command over each segment and its x, p1, p2 are compared with the
+measurements, each channel divided by its noise std, so the residuals are white unit noise
+when the model is right. Each segment starts from a measured state; its four initial values
+(x, v, p1, p2) are estimated along with the plant parameters (a measured start carries the
+sensor noise, and a fit that trusted it would be biased and overconfident). Short segments keep
+the open-loop simulation close to the data (the cylinder integrates flow errors into position),
+and all of them run at once: jit + vmap over the stacked segments of all logs.
+
+Solver: Levenberg-Marquardt on the Gauss-Newton normal equations. Per segment the Jacobian with
+respect to (global parameters, its own initial state) comes from ``jax.jacfwd`` (11 tangent
+directions: cheaper than reverse mode for so few inputs, and no stored tape). The initial states
+touch one segment each, so the normal matrix is block-arrow shaped and they are eliminated per
+segment by the Schur complement (as in bundle adjustment): the solve is of the size of the
+global parameters, whatever the number of segments. The same reduced matrix, at the optimum,
+gives the Gauss-Newton covariance of the parameters with the initial states marginalised.
+
+Global parameters are optimised as log(p / p_init) (positivity, and kq ~ 1e-8 next to
+beta_e ~ 1e8 becomes one scale), offsets and leakages on a linear scale.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import partial
+from typing import Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from hydroarc_jax import plant
+from hydroarc_jax.params import PlantParams
+from hydroarc_jax.plant import P1, P2, X, PlantConfig
+from hydroarc_jax.valve import spool_derivative
+
+from .segments import Segments
+
+#: Parameters the dynamic stage can fit: (kind, scale). 'log' fits log(p / p_init); 'lin'
+#: fits (p - p_init) / scale.
+FITTABLE = {
+    "kq1": ("log", 1.0), "kq2": ("log", 1.0), "beta_e": ("log", 1.0),
+    "Fc": ("log", 1.0), "Fs": ("log", 1.0), "vs": ("log", 1.0), "b_v": ("log", 1.0),
+    "valve_hz": ("log", 1.0), "valve_offset": ("lin", 0.01),
+    "Ctm": ("lin", 1e-12), "Cem1": ("lin", 1e-12), "Cem2": ("lin", 1e-12),
+}
+DEFAULT_FREE = ("kq1", "kq2", "beta_e", "Fc", "Fs", "vs", "b_v")
+#: Scales of the per-segment initial-state corrections (x, v, p1, p2).
+STATE_SCALE = np.array([1e-3, 1e-2, 1e5, 1e5])
+#: Lower bounds of log-parametrised initial values (log(0) is not a starting point).
+_FLOORS = {"Fc": 1.0, "Fs": 1.0, "vs": 1e-3, "b_v": 1.0}
+
+
+class Blocks(NamedTuple):
+    """Gauss-Newton blocks: J = [Jg | Jl_s] per segment s (global | initial state)."""
+
+    A: jnp.ndarray  # (G, G)  sum_s Jg^T Jg
+    a: jnp.ndarray  # (G,)    sum_s Jg^T r
+    B: jnp.ndarray  # (S, G, 4)  Jg^T Jl
+    C: jnp.ndarray  # (S, 4, 4)  Jl^T Jl
+    c: jnp.ndarray  # (S, 4)     Jl^T r
+    cost: jnp.ndarray  # sum r^2
+
+
+@dataclass(frozen=True)
+class FitProblem:
+    """Everything static about one fit: which parameters, the base plant, the segments."""
+
+    names: tuple
+    base: PlantParams
+    p_init: np.ndarray
+    segs: Segments
+    sigma: np.ndarray  # (3,) noise std of x, p1, p2
+    Ts: float
+    config: PlantConfig = PlantConfig()
+
+    @property
+    def kinds(self):
+        return [FITTABLE[n] for n in self.names]
+
+
+def initial_values(names, params: PlantParams) -> np.ndarray:
+    vals = []
+    for n in names:
+        v = float(getattr(params, n))
+        if FITTABLE[n][0] == "log":
+            v = max(v, _FLOORS.get(n, 1e-300))
+        vals.append(v)
+    return np.array(vals)
+
+
+def unpack(theta, prob: FitProblem) -> dict:
+    """theta -> {name: physical value}."""
+    out = {}
+    for i, (n, (kind, scale)) in enumerate(zip(prob.names, prob.kinds)):
+        if kind == "log":
+            out[n] = prob.p_init[i] * jnp.exp(theta[i])
+        else:
+            out[n] = prob.p_init[i] + scale * theta[i]
+    return out
+
+
+def physical_jacobian(theta, prob: FitProblem) -> np.ndarray:
+    """d p / d theta (diagonal), for turning covariances into physical units."""
+    d = []
+    for i, (kind, scale) in enumerate(prob.kinds):
+        d.append(prob.p_init[i] * np.exp(theta[i]) if kind == "log" else scale)
+    return np.array(d)
+
+
+def _spool_warmup(u_pre, params: PlantParams, Ts, config: PlantConfig):
+    """Spool state (xv, xv') at the segment start: the valve alone, from rest at u_pre[0],
+    with the plant's own RK4 sub-steps (so it matches what plant.step would have done)."""
+    if config.valve_order == 0:
+        return u_pre[-1], jnp.zeros(())
+    dt = Ts / config.n_substeps
+    u_pre = jnp.clip(u_pre, -params.u_max, params.u_max)
+
+    def f(s, u):
+        return jnp.stack(spool_derivative(u, s[0], s[1], params, config.valve_order))
+
+    def sample(s, u):
+        for _ in range(config.n_substeps):
+            k1 = f(s, u)
+            k2 = f(s + 0.5 * dt * k1, u)
+            k3 = f(s + 0.5 * dt * k2, u)
+            k4 = f(s + dt * k3, u)
+            s = s + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+        return s, None
+
+    s, _ = jax.lax.scan(sample, jnp.stack([u_pre[0], jnp.zeros(())]), u_pre)
+    return s[0], s[1]
+
+
+def simulate_segment(params: PlantParams, state0, u, u_pre, Ts, config: PlantConfig):
+    """Predicted (L, 3) x, p1, p2 of one segment from ``state0`` = (x, v, p1, p2)."""
+    xv0, xvd0 = _spool_warmup(u_pre, params, Ts, config)
+    s0 = jnp.concatenate([state0, jnp.stack([xv0, xvd0])])
+
+    def body(s, uk):
+        return plant.step(s, uk, Ts, params, config), s
+
+    _, states = jax.lax.scan(body, s0, u)
+    return states[:, jnp.array([X, P1, P2])]
+
+
+def segment_params(theta, prob: FitProblem, payload_kg, Ps, Pr) -> PlantParams:
+    return prob.base._replace(**unpack(theta, prob), payload_kg=payload_kg, Ps=Ps, Pr=Pr)
+
+
+def _residual(theta, delta, seg, prob: FitProblem):
+    """Weighted residuals (L*3,) of one segment; ``seg`` is one row of Segments."""
+    p = segment_params(theta, prob, seg.payload_kg, seg.Ps, seg.Pr)
+    state0 = seg.state0 + jnp.asarray(STATE_SCALE) * delta
+    pred = simulate_segment(p, state0, seg.u, seg.u_pre, prob.Ts, prob.config)
+    r = (pred - seg.meas) / jnp.asarray(prob.sigma) * seg.mask[:, None]
+    return r.reshape(-1)
+
+
+def _segs_jnp(segs: Segments):
+    return Segments(*(jnp.asarray(a) for a in segs))
+
+
+class Solver:
+    """Jitted pieces of the fit for one FitProblem (compiled once, reused every iteration)."""
+
+    def __init__(self, prob: FitProblem):
+        self.prob = prob
+        self.segs = _segs_jnp(prob.segs)
+        res = partial(_residual, prob=prob)
+
+        def seg_cost(theta, delta, seg):
+            r = res(theta, delta, seg)
+            return r @ r
+
+        def blocks(theta, deltas, segs):
+            def one(delta, seg):
+                r = res(theta, delta, seg)
+                Jg, Jl = jax.jacfwd(res, argnums=(0, 1))(theta, delta, seg)
+                return Jg.T @ Jg, Jg.T @ r, Jg.T @ Jl, Jl.T @ Jl, Jl.T @ r, r @ r
+            A, a, B, C, c, cost = jax.vmap(one)(deltas, segs)
+            return Blocks(A.sum(0), a.sum(0), B, C, c, cost.sum())
+
+        def costs(theta, deltas, segs):
+            return jax.vmap(lambda d, s: seg_cost(theta, d, s))(deltas, segs)
+
+        def predict(theta, deltas, segs):
+            def one(delta, seg):
+                p = segment_params(theta, prob, seg.payload_kg, seg.Ps, seg.Pr)
+                s0 = seg.state0 + jnp.asarray(STATE_SCALE) * delta
+                return simulate_segment(p, s0, seg.u, seg.u_pre, prob.Ts, prob.config)
+            return jax.vmap(one)(deltas, segs)
+
+        self._blocks = jax.jit(blocks)
+        self._costs = jax.jit(costs)
+        self._predict = jax.jit(predict)
+
+    def blocks(self, theta, deltas) -> Blocks:
+        return self._blocks(jnp.asarray(theta), jnp.asarray(deltas), self.segs)
+
+    def cost(self, theta, deltas) -> float:
+        c = np.asarray(self._costs(jnp.asarray(theta), jnp.asarray(deltas), self.segs))
+        return float(c.sum()) if np.all(np.isfinite(c)) else float("inf")
+
+    def segment_costs(self, theta, deltas) -> np.ndarray:
+        return np.asarray(self._costs(jnp.asarray(theta), jnp.asarray(deltas), self.segs))
+
+    def predict(self, theta, deltas) -> np.ndarray:
+        return np.asarray(self._predict(jnp.asarray(theta), jnp.asarray(deltas), self.segs))
+
+
+@jax.jit
+def _reduced(blk: Blocks, lam, free):
+    """Schur complement of the damped normal equations on the global parameters.
+
+    Marquardt damping: lam times the diagonal of J^T J (scale invariant). Fixed parameters
+    (free = 0) get an identity row so their step is exactly 0.
+    """
+    C = blk.C + lam * jax.vmap(jnp.diag)(jax.vmap(jnp.diag)(blk.C)) + 1e-12 * jnp.eye(4)
+    Cinv_Bt = jnp.linalg.solve(C, jnp.swapaxes(blk.B, 1, 2))  # (S, 4, G)
+    Cinv_c = jnp.linalg.solve(C, blk.c[..., None])[..., 0]  # (S, 4)
+    S = blk.A + lam * jnp.diag(jnp.diag(blk.A)) - jnp.einsum("sgk,skh->gh", blk.B, Cinv_Bt)
+    g = blk.a - jnp.einsum("sgk,sk->g", blk.B, Cinv_c)
+    m = free.astype(float)
+    S = S * m[:, None] * m[None, :] + jnp.diag(1.0 - m)
+    g = g * m
+    return S, g, Cinv_Bt, Cinv_c
+
+
+@jax.jit
+def _lm_step(blk: Blocks, lam, free):
+    S, g, Cinv_Bt, Cinv_c = _reduced(blk, lam, free)
+    dg = -jnp.linalg.solve(S, g)
+    dl = -(Cinv_c + jnp.einsum("skg,g->sk", Cinv_Bt, dg))
+    # Predicted decrease of the Gauss-Newton model (for the gain ratio).
+    pred = -(2.0 * (blk.a @ dg + jnp.sum(blk.c * dl))
+             + dg @ blk.A @ dg + 2.0 * jnp.einsum("g,sgk,sk->", dg, blk.B, dl)
+             + jnp.einsum("sk,skl,sl->", dl, blk.C, dl))
+    return dg, dl, pred
+
+
+def reduced_information(blk: Blocks, free) -> np.ndarray:
+    """J^T J of the global parameters with the initial states eliminated (no damping)."""
+    S, _, _, _ = _reduced(blk, 0.0, jnp.asarray(free))
+    return np.asarray(S)
+
+
+@dataclass
+class LMResult:
+    theta: np.ndarray
+    deltas: np.ndarray
+    cost: float
+    iterations: int
+    converged: bool
+    history: list = field(default_factory=list)  # (iteration, cost, lambda)
+    failure: str | None = None
+
+
+def levenberg_marquardt(solver: Solver, theta0, free, max_iter: int = 40, tol: float = 1e-9,
+                        progress: Callable | None = None) -> LMResult:
+    """Minimise the sum of squared residuals. ``progress(it, cost, lam)`` after each
+    iteration (the CLI's tqdm bar). A non-finite cost at the start is a failure (reported,
+    not raised); a non-finite trial step is rejected like any step that does not descend."""
+    S = solver.prob.segs.u.shape[0]
+    theta = np.asarray(theta0, float)
+    deltas = np.zeros((S, 4))
+    free = jnp.asarray(free)
+    cost = solver.cost(theta, deltas)
+    hist = [(0, cost, float("nan"))]
+    if not np.isfinite(cost):
+        bad = np.nonzero(~np.isfinite(solver.segment_costs(theta, deltas)))[0]
+        return LMResult(theta, deltas, cost, 0, False, hist,
+                        failure=f"the simulation from the static estimates is not finite in "
+                        f"{bad.size} of {S} segments (first: segment {int(bad[0])})")
+    lam, nu = 1e-3, 2.0
+    converged = False
+    it = 0
+    for it in range(1, max_iter + 1):
+        blk = solver.blocks(theta, deltas)
+        if not np.isfinite(float(blk.cost)) or not np.all(np.isfinite(np.asarray(blk.A))):
+            return LMResult(theta, deltas, cost, it, False, hist,
+                            failure=f"non-finite Jacobian at iteration {it}")
+        accepted = False
+        for _ in range(12):
+            dg, dl, pred = (np.asarray(a) for a in _lm_step(blk, lam, free))
+            new_cost = solver.cost(theta + dg, deltas + dl)
+            if np.isfinite(new_cost) and new_cost < cost:
+                rho = (cost - new_cost) / max(float(pred), 1e-300)
+                lam *= max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
+                nu = 2.0
+                accepted = True
+                break
+            lam *= nu
+            nu *= 2.0
+        if not accepted:
+            converged = True  # no descent direction left at any damping: a minimum
+            hist.append((it, cost, lam))
+            if progress:
+                progress(it, cost, lam)
+            break
+        rel = (cost - new_cost) / max(cost, 1e-300)
+        theta, deltas, cost = theta + dg, deltas + dl, new_cost
+        hist.append((it, cost, lam))
+        if progress:
+            progress(it, cost, lam)
+        if rel < tol or np.max(np.abs(dg)) < 1e-8:
+            converged = True
+            break
+    return LMResult(theta, deltas, cost, it, converged, hist)

@@ -1,0 +1,157 @@
+"""Synthetic constant-velocity test logs from a known truth plant (``hydroarc synth-logs``).
+
+Each run is what a user would log on the real arm: the closed loop (the core's controller,
+PID+FF by default, on the truth plant with the 10 Hz valve) tracks a trapezoidal-velocity
+move, accelerating, holding a constant speed and decelerating, at 1 kHz; the logged x, p1, p2
+are the noisy measurements the controller itself saw (spec 1.5 noise), ``u`` the command it
+sent. One vmapped rollout simulates every run (one compile).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from hydroarc_jax import io, plant, sensors
+from hydroarc_jax.controllers import make_controller
+from hydroarc_jax.params import PlantParams, SensorParams
+from hydroarc_jax.plant import PlantConfig
+from hydroarc_jax.reference import trapezoid
+from hydroarc_jax.rollout import RECORD_COLUMNS, rollout
+
+from .logs import Log, log_to_csv
+
+#: Speeds (m/s) of the bundled set, per direction: log-spaced over the issue's 0.01 .. 0.25.
+DEFAULT_SPEEDS = (0.01, 0.02, 0.04, 0.08, 0.15, 0.25)
+
+
+def default_truth() -> PlantParams:
+    """The synthetic truth: the bundled plant with the identified fields moved off their
+    defaults (so a fit that returns its initial values fails the tests) and a 10 kg payload."""
+    base = io.load_params()
+    return base._replace(kq1=base.kq1 * 1.05, kq2=base.kq2 * 0.96, beta_e=2.3e8, Fc=240.0,
+                         Fs=330.0, vs=0.012, b_v=1300.0, payload_kg=10.0)
+
+
+@dataclass(frozen=True)
+class RunPlan:
+    """One constant-velocity run: from x_start to x_end holding |v| = speed."""
+
+    speed: float
+    direction: str  # "ext" or "ret"
+    x_start: float
+    x_end: float
+    accel: float
+    t_start: float
+    duration: float
+
+    @property
+    def name(self) -> str:
+        return f"{self.direction}_v{self.speed * 1000:06.2f}mmps".replace(".", "p")
+
+
+def plan_runs(speeds=DEFAULT_SPEEDS, stroke=0.279, hold_s=1.5, accel=1.5, rest_s=0.4,
+              x_low=0.02, margin=0.019) -> list[RunPlan]:
+    """Extension and retraction runs per speed; each holds its speed for about ``hold_s``
+    (less where the stroke is too short), with ``rest_s`` at rest before and after."""
+    runs = []
+    for v in speeds:
+        if not 0.0 < v <= 1.0:
+            raise ValueError(f"speed {v} m/s outside (0, 1]")
+        d = min(stroke - margin - x_low, v * hold_s + v * v / accel)
+        move = d / v + v / accel
+        duration = round(rest_s + move + rest_s, 3)
+        x_high = x_low + d
+        runs.append(RunPlan(v, "ext", x_low, x_high, accel, rest_s, duration))
+        runs.append(RunPlan(v, "ret", x_high, x_low, accel, rest_s, duration))
+    return runs
+
+
+def simulate_runs(truth: PlantParams, runs, seed: int = 0, controller: str = "pid",
+                  gains=None, sensor_params: SensorParams = SensorParams(),
+                  config: PlantConfig = PlantConfig(), Ts: float = 1e-3,
+                  model: PlantParams | None = None) -> list[Log]:
+    """Closed-loop runs on ``truth``; returns logs with the measured x, p1, p2 and the command.
+
+    The controller is designed on ``model`` (default: the bundled plant, not the truth: the
+    user's controller does not know the parameters that are about to be identified).
+    """
+    model = model if model is not None else io.load_params()
+    gains = gains if gains is not None else io.load_gains(None, controller)[1]
+    ctrl = make_controller(controller, gains.as_arrays(), model._replace(payload_kg=truth.payload_kg), Ts)
+    n = int(round(max(r.duration for r in runs) / Ts))
+    t = np.arange(n) * Ts
+    x_refs = np.stack([trapezoid(t, r.x_start, r.x_end, r.speed, r.accel, r.t_start) for r in runs])
+    s0 = jnp.stack([plant.initial_state(truth, x0=r.x_start) for r in runs])
+    key = jax.random.PRNGKey(seed)
+    noise = jax.vmap(lambda i: sensors.make_noise(jax.random.fold_in(key, i), n))(jnp.arange(len(runs)))
+
+    @jax.jit
+    def run_all(s0, x_refs, noise):
+        one = lambda s, xr, nz: rollout(ctrl, truth, s, xr, nz, sensor_params, config, record=True)
+        return jax.vmap(one)(s0, x_refs, noise)
+
+    series, metrics = run_all(s0, jnp.asarray(x_refs), noise)
+    series, noise = np.asarray(series), np.asarray(noise)
+    col = {c: i for i, c in enumerate(RECORD_COLUMNS)}
+    sp = sensor_params
+    logs = []
+    for i, r in enumerate(runs):
+        if bool(metrics.diverged[i]):
+            raise RuntimeError(f"synthetic run {r.name} diverged at step {int(metrics.diverged_step[i])}")
+        m = int(round(r.duration / Ts))
+        s, nz = series[i, :m], noise[i, :m]
+        # The measurement the controller saw at row k is the state at t_k plus that row's
+        # noise (sensors._raw); u is the command it then held until t_{k+1}.
+        logs.append(Log(
+            path=f"{r.name}.csv", t=s[:, col["t"]],
+            x=s[:, col["x"]] + sp.sigma_x * nz[:, 0],
+            p1=s[:, col["p1"]] + sp.sigma_p * nz[:, 2],
+            p2=s[:, col["p2"]] + sp.sigma_p * nz[:, 3],
+            u=s[:, col["u_V"]],
+            metadata={"synthetic": True, "run": r.name, "direction": r.direction,
+                      "speed_mps": r.speed, "payload_kg": float(truth.payload_kg),
+                      "controller": controller, "seed": seed},
+        ))
+    return logs
+
+
+def synth_logs(out_dir=None, seed: int = 0, truth: PlantParams | None = None,
+               speeds=DEFAULT_SPEEDS, controller: str = "pid", noise: bool = True,
+               hold_s: float = 1.5, accel: float = 1.5) -> list[Log]:
+    """Generate the synthetic constant-velocity test set (``hydroarc synth-logs``).
+
+    Args:
+      out_dir: folder for one CSV per run plus ``truth.json``; ``None`` writes nothing.
+      seed: seed of the sensor noise.
+      truth: the plant that generates the data (default :func:`default_truth`).
+      speeds: the constant speeds (m/s), each run once extending and once retracting.
+      noise: sensor noise of spec 1.5 (``False``: exact measurements).
+    Returns the logs (SI arrays), in the order written.
+    """
+    truth = truth if truth is not None else default_truth()
+    runs = plan_runs(speeds, stroke=truth.stroke, hold_s=hold_s, accel=accel)
+    sp = SensorParams() if noise else SensorParams.ideal()
+    logs = simulate_runs(truth, runs, seed=seed, controller=controller, sensor_params=sp)
+    if out_dir is not None:
+        out = Path(out_dir)
+        texts = {}
+        for lg in logs:
+            header = {"note": "SYNTHETIC data from hydroarc synth-logs (not a measurement)"}
+            texts[out / lg.path] = log_to_csv(lg, header)
+        truth_doc = dict(
+            synthetic=True,
+            provenance={"source": "hydroarc synth-logs: the truth plant the synthetic logs were "
+                        "generated from", "seed": seed, "controller": controller,
+                        "speeds_mps": list(speeds), "noise": bool(noise)},
+        )
+        for p, text in texts.items():
+            io.write_atomic(p, text)
+        io.save_params(out / "truth.json", truth, **truth_doc)
+        for lg in logs:
+            lg.path = str(out / lg.path)
+    return logs
