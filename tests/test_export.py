@@ -214,23 +214,27 @@ def test_c_header_compiles_and_holds_the_exact_bits(files, tmp_path):
 # -- contents ----------------------------------------------------------------------------
 
 
-def test_reference_filter_matches_scipy_zoh(files):
+@pytest.mark.parametrize("Ts", [1e-3, 2e-3])
+def test_reference_filter_matches_scipy_zoh(files, Ts):
     gains_file, _ = files
-    doc = json.loads(ex.export_gains(gains_file, "json", Ts=2e-3))
+    doc = json.loads(ex.export_gains(gains_file, "json", Ts=Ts))
+    assert doc["Ts"] == Ts
     wf = odd_gains().wf
-    A = np.array(doc["reference_filter"]["A"])
-    np.testing.assert_array_equal(A[2], [-wf**3, -3 * wf**2, -3 * wf])
-    np.testing.assert_array_equal(doc["reference_filter"]["B"], [0, 0, wf**3])
-    Ad, Bd, *_ = scipy.signal.cont2discrete((A, np.array(doc["reference_filter"]["B"])[:, None],
-                                             np.eye(3), np.zeros((3, 1))), 2e-3, method="zoh")
-    np.testing.assert_allclose(doc["reference_filter"]["Ad"], Ad, rtol=1e-12, atol=1e-12)
-    # Same absolute tolerance as Ad: the core's jax expm differs from scipy's by ~1e-13 in
-    # the small Bd[0] (~4e-4, a few 1e-10 relative), which is below a microradian of anything.
-    np.testing.assert_allclose(doc["reference_filter"]["Bd"], Bd[:, 0], rtol=1e-12, atol=1e-12)
-    # The discrete filter has unit DC gain: x1d -> xLd at rest.
-    Adj, Bdj = np.array(doc["reference_filter"]["Ad"]), np.array(doc["reference_filter"]["Bd"])
-    np.testing.assert_allclose(np.linalg.solve(np.eye(3) - Adj, Bdj), [1, 0, 0], atol=1e-8)
-    assert doc["Ts"] == 2e-3
+    rf = doc["reference_filter"]
+    A, B = np.array(rf["A"]), np.array(rf["B"])
+    np.testing.assert_array_equal(A, [[0, 1, 0], [0, 0, 1], [-wf**3, -3 * wf**2, -3 * wf]])
+    np.testing.assert_array_equal(B, [0, 0, wf**3])
+    Ad, Bd, *_ = scipy.signal.cont2discrete((A, B[:, None], np.eye(3), np.zeros((3, 1))), Ts,
+                                            method="zoh")
+    Adj, Bdj = np.array(rf["Ad"]), np.array(rf["Bd"])
+    # Normwise: the core's jax expm agrees with scipy's to <= 7e-13 of the largest entry over
+    # wf in 30..80 rad/s (measured; ~1e-15 at wf = 50). Small entries such as Bd[0] ~ 1e-4
+    # carry that absolute error, i.e. up to ~1e-8 relative.
+    assert np.abs(Adj - Ad).max() <= 1e-11 * np.abs(Ad).max()
+    assert np.abs(Bdj - Bd[:, 0]).max() <= 1e-11 * np.abs(Bd).max()
+    # The discrete filter has unit DC gain: x1d -> xLd at rest. cond(I - Ad) ~ 3e5 turns the
+    # expm error above into ~2e-11 here (scipy's matrices give ~2e-14): measured, reported.
+    np.testing.assert_allclose(np.linalg.solve(np.eye(3) - Adj, Bdj), [1, 0, 0], atol=1e-10)
 
 
 def test_derived_constants_match_the_controller(files):

@@ -227,6 +227,8 @@ def test_cli_sweep_writes_csv_json_heatmap(tmp_path, capsys):
     assert doc["reference"]["values"]["kp"] == 19.0
     assert doc["reference"]["metrics"]["mean_max_error_m"] > 0
     assert (out / "heatmap_kp_k2s.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    name, g, gdoc = io.load_gains(out / "best_gains.json", "arc1")
+    assert gdoc["validated"] is False and float(g.kp) == best["gains"]["kp"] and g.k3s == 19.0
     assert not list(out.glob(".*.tmp"))
 
 

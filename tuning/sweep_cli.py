@@ -29,7 +29,8 @@ Writes DIR/sweep.csv (one row per grid point: its gains and the metrics aggregat
 scenarios: mean/max of the max and RMS tracking errors in m, peak valve command in V,
 saturated share, pressure extremes in Pa, diverged share), DIR/sweep.json (the same plus
 the grid, the scenarios, the best point and its full gains, the paper's point evaluated on
-the same scenarios, timing), and heatmaps of 2-D slices (DIR/heatmap_A_B.png; other axes held
+the same scenarios, timing), DIR/best_gains.json (the best point as a gains file, marked
+not validated), and heatmaps of 2-D slices (DIR/heatmap_A_B.png; other axes held
 at the best point) with the best point (star) and the paper's point (circle) marked. The best
 point is the lowest --rank-by among points where no scenario diverged.
 Exit codes: 0 ok; 1 every grid point diverged in some scenario (files still written);

@@ -192,10 +192,20 @@ def _png(fig, plt) -> bytes:
 
 
 def write_sweep_outputs(res: SweepResult, out_dir, params_file=None, plots: bool = True) -> list:
-    """Write ``sweep.csv``, ``sweep.json`` and the heatmaps into ``out_dir`` (atomically,
-    after everything has been rendered). Returns the paths written."""
+    """Write ``sweep.csv``, ``sweep.json``, ``best_gains.json`` (the best point as a gains
+    file, ``validated: false``) and the heatmaps into ``out_dir`` (each atomically, after
+    everything has been rendered). Returns the paths written."""
     out_dir = Path(out_dir)
-    files = {"sweep.csv": csv_text(res), "sweep.json": io.dumps(json_document(res, params_file))}
+    doc = json_document(res, params_file)
+    best_gains = io.gains_document(
+        res.controller, res.best_gains(), validated=False,
+        provenance={"source": "hydroarc sweep: best grid point by " + res.rank_by,
+                    "params_file": str(params_file) if params_file else None,
+                    "scenarios": doc["scenarios"], "metrics": doc["best"]["metrics"],
+                    "note": "a sweep is not the validation gate: validate before export",
+                    "hydroarc_version": __version__, "date": doc["date"]})
+    files = {"sweep.csv": csv_text(res), "sweep.json": io.dumps(doc),
+             "best_gains.json": io.dumps(best_gains)}
     if plots:
         files.update(heatmaps(res))
     paths = []
