@@ -28,4 +28,6 @@ def smooth_signed_sqrt(dp, width):
     The orifice law's sqrt has an infinite slope at dp = 0; this laminar-like blend keeps the
     plant's Jacobian (and so RK4 and the gradients) bounded. It is the spec's section-6 choice.
     """
-    return dp / (dp * dp + width * width) ** 0.25
+    # sqrt(sqrt(.)) rather than ** 0.25: XLA lowers a fractional power to exp(0.25 log(.)),
+    # several times dearer than two square roots; the two agree to an ulp or so.
+    return dp / jnp.sqrt(jnp.sqrt(dp * dp + width * width))

@@ -53,9 +53,15 @@ def end_stop_force(x, v, params: PlantParams):
     return jnp.where(below, f_below, 0.0) + jnp.where(above, f_above, 0.0)
 
 
-def derivative(state, u_V, params: PlantParams, config: PlantConfig = PlantConfig()):
-    """d(state)/dt for valve command ``u_V`` (V, already saturated by the caller)."""
-    x, v, p1, p2, xv, xvd = state[X], state[V], state[P1], state[P2], state[XV], state[XVD]
+def _rhs(c, u_V, params: PlantParams, config: PlantConfig):
+    """d/dt of the state given as a tuple of its six components (see :func:`derivative`).
+
+    Working on components rather than on the packed array lets the RK4 stages of
+    :func:`step` run without slicing and re-stacking the state at every stage: under vmap
+    each component is one contiguous batch vector and XLA emits fewer, cheaper kernels.
+    """
+    x, v, p1, p2, xv, xvd = c
+    xv_state = xv
     if config.valve_order == 0:
         xv = u_V
     spool = xv + params.valve_offset
@@ -79,28 +85,51 @@ def derivative(state, u_V, params: PlantParams, config: PlantConfig = PlantConfi
     dp1 = jnp.where((p1 <= 0.0) & (dp1 < 0.0), 0.0, dp1)
     dp2 = jnp.where((p2 <= 0.0) & (dp2 < 0.0), 0.0, dp2)
 
-    dxv, dxvd = spool_derivative(u_V, state[XV], xvd, params, config.valve_order)
-    return jnp.stack([v, acc, dp1, dp2, dxv, dxvd])
+    dxv, dxvd = spool_derivative(u_V, xv_state, xvd, params, config.valve_order)
+    return (v, acc, dp1, dp2, dxv, dxvd)
+
+
+def _unpack(state):
+    return tuple(state[i] for i in range(STATE_SIZE))
+
+
+def derivative(state, u_V, params: PlantParams, config: PlantConfig = PlantConfig()):
+    """d(state)/dt for valve command ``u_V`` (V, already saturated by the caller)."""
+    return jnp.stack(_rhs(_unpack(state), u_V, params, config))
+
+
+def _rk4_components(c, u_V, dt, params: PlantParams, config: PlantConfig):
+    """:func:`rk4_step` on the component tuple (the same arithmetic)."""
+    f = lambda cc: _rhs(cc, u_V, params, config)
+    axpy = lambda h, k: tuple(ci + h * ki for ci, ki in zip(c, k))
+    k1 = f(c)
+    k2 = f(axpy(0.5 * dt, k1))
+    k3 = f(axpy(0.5 * dt, k2))
+    k4 = f(axpy(dt, k3))
+    new = [ci + (dt / 6.0) * (a + 2.0 * b + 2.0 * cc + d)
+           for ci, a, b, cc, d in zip(c, k1, k2, k3, k4)]
+    # RK4 can overshoot the cavitation floor within a step; clamp like the derivative does.
+    new[P1] = jnp.maximum(new[P1], 0.0)
+    new[P2] = jnp.maximum(new[P2], 0.0)
+    return tuple(new)
 
 
 def rk4_step(state, u_V, dt, params: PlantParams, config: PlantConfig = PlantConfig()):
     """One classical RK4 step of length ``dt`` with the command held constant."""
-    f = lambda s: derivative(s, u_V, params, config)
-    k1 = f(state)
-    k2 = f(state + 0.5 * dt * k1)
-    k3 = f(state + 0.5 * dt * k2)
-    k4 = f(state + dt * k3)
-    new = state + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-    # RK4 can overshoot the cavitation floor within a step; clamp like the derivative does.
-    return new.at[P1].max(0.0).at[P2].max(0.0)
+    return jnp.stack(_rk4_components(_unpack(state), u_V, dt, params, config))
 
 
 def step(state, u_V, Ts, params: PlantParams, config: PlantConfig = PlantConfig()):
     """Advance one control period ``Ts`` under zero-order hold of ``u_V`` (saturated here)."""
     u_V = jnp.clip(u_V, -params.u_max, params.u_max)
     dt = Ts / config.n_substeps
-    body = lambda s, _: (rk4_step(s, u_V, dt, params, config), None)
-    state, _ = jax.lax.scan(body, state, None, length=config.n_substeps, unroll=True)
+    # Sub-steps run on the component tuple inside a rolled inner loop. Measured on CPU
+    # (benchmarks/rollout.py, docs/performance.md): rolled beats unrolled at every batch size,
+    # and unrolling the component form makes XLA's fusion duplicate work until compilation
+    # takes minutes.
+    body = lambda c, _: (_rk4_components(c, u_V, dt, params, config), None)
+    c, _ = jax.lax.scan(body, _unpack(state), None, length=config.n_substeps)
+    state = jnp.stack(c)
     if config.valve_order == 0:
         state = state.at[XV].set(u_V)
     return state

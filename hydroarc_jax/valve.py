@@ -14,10 +14,13 @@ def valve_flows(xv, p1, p2, params: PlantParams):
     xv >= 0 connects chamber 1 to supply and chamber 2 to return; xv < 0 the other way round.
     Both branches are finite everywhere, so a plain ``where`` is gradient-safe here.
     """
-    s = lambda dp: smooth_signed_sqrt(dp, params.dp_laminar)
     pos = xv >= 0
-    q1 = params.kq1 * xv * jnp.where(pos, s(params.Ps - p1), s(p1 - params.Pr))
-    q2 = params.kq2 * xv * jnp.where(pos, s(p2 - params.Pr), s(params.Ps - p2))
+    # Select the pressure drop first, then take one smoothed root per orifice: the same
+    # value as selecting between two roots, at half the (costly) fractional powers.
+    dp1 = jnp.where(pos, params.Ps - p1, p1 - params.Pr)
+    dp2 = jnp.where(pos, p2 - params.Pr, params.Ps - p2)
+    q1 = params.kq1 * xv * smooth_signed_sqrt(dp1, params.dp_laminar)
+    q2 = params.kq2 * xv * smooth_signed_sqrt(dp2, params.dp_laminar)
     return q1, q2
 
 
