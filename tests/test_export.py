@@ -11,7 +11,6 @@ import math
 import re
 import shutil
 import subprocess
-import tomllib
 
 import numpy as np
 import pytest
@@ -26,7 +25,13 @@ from hydroarc_jax.controllers.arc import scaled_model
 from hydroarc_jax.params import ArcGains, PidGains
 from tuning import export as ex
 
+try:
+    import tomllib  # Python >= 3.11
+except ModuleNotFoundError:  # pragma: no cover - Python 3.10
+    tomllib = None
+
 GCC = shutil.which("gcc")
+needs_toml = pytest.mark.skipif(tomllib is None, reason="tomllib needs Python >= 3.11")
 NASTY = 'end */ of /* comment ??= trigraph \\ back"slash ünïcødé \x7f del \n newline'
 
 
@@ -104,6 +109,7 @@ def test_json_round_trip_is_bit_exact(files):
     assert doc["validation"]["held_out_mean_max_error_m"]["tuned"] == 0.003
 
 
+@needs_toml
 def test_toml_parses_with_tomllib_and_is_bit_exact(files):
     gains_file, _ = files
     text = ex.export_gains(gains_file, "toml")
@@ -140,6 +146,7 @@ def test_csv_round_trip_is_bit_exact(files):
     assert units["plant.A1"] == "m^2"
 
 
+@needs_toml
 @given(values=st.lists(st.floats(min_value=1e-12, max_value=1e6, allow_subnormal=False),
                        min_size=6, max_size=6))
 @settings(max_examples=25, deadline=None)
@@ -284,6 +291,7 @@ def test_params_hash_mismatch_and_missing_file(files, tmp_path):
         ex.export_gains(gone, "json")
 
 
+@needs_toml
 def test_pid_export(tmp_path):
     path = tmp_path / "pid.json"
     io.save_gains(path, "pid", PidGains(Kp=123.4 + 1 / 3), validated=True)
@@ -312,6 +320,7 @@ def test_bundled_paper_gains_are_refused_without_force(tmp_path, capsys):
     assert "#define HYDROARC_FORCED 1" in text
 
 
+@needs_toml
 def test_refused_or_bad_export_leaves_the_old_file(tmp_path, capsys):
     bad = tmp_path / "bad.json"
     io.save_gains(bad, "arc1", ArcGains(), validated=False)
@@ -339,3 +348,28 @@ def test_stdout_export(tmp_path, capsys):
     io.save_gains(good, "arc1", ArcGains(), validated=True)
     assert main(["export", str(good), "--format", "json"]) == 0
     assert json.loads(capsys.readouterr().out)["gains"]["kp"] == 19.0
+
+
+def test_tune_provenance_conventions(tmp_path):
+    """'hydroarc tune' records the bundled plant as "bundled default (...)" with the bundled
+    file's sha256, and in-memory parameters with no file at all."""
+    bundled_sha = ex._sha256(io.data_path(io.DEFAULT_PARAMS_FILE))
+    g = tmp_path / "tuned.json"
+    io.save_gains(g, "arc1", ArcGains(), validated=True,
+                  provenance={"params_file": "bundled default (data/plant_params.json)",
+                              "params_sha256": bundled_sha, "Ts": 1e-3})
+    doc = json.loads(ex.export_gains(g, "json"))
+    assert doc["plant"]["A1"] == io.load_params().A1
+    assert doc["provenance"]["params_sha256"] == bundled_sha
+    io.save_gains(g, "arc1", ArcGains(), validated=True,
+                  provenance={"params_file": "bundled default", "params_sha256": "0" * 64})
+    with pytest.raises(io.InputError, match="changed since the gains were tuned"):
+        ex.export_gains(g, "json")
+    io.save_gains(g, "arc1", ArcGains(), validated=True,
+                  provenance={"params_file": "in-memory PlantParams", "params_sha256": "1" * 64})
+    with pytest.raises(io.InputError, match="pass --params"):
+        ex.export_gains(g, "json")
+    other = tmp_path / "p.json"
+    io.save_params(other, odd_params())
+    assert json.loads(ex.export_gains(g, "json", params_path=other))["plant"]["A1"] == \
+        odd_params().A1

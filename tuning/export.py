@@ -126,32 +126,47 @@ def _validated_flag(doc: dict, path) -> bool:
     return v
 
 
+def _recorded_sha(prov: dict):
+    v = next((prov[k] for k in ("params_sha256", "params_hash") if k in prov), None)
+    if isinstance(v, str) and re.fullmatch(r"(sha256:)?[0-9a-fA-F]{64}", v):
+        return v.split(":")[-1].lower()
+    return None
+
+
 def _plant_source(doc: dict, gains_path: Path, params_path):
-    """(PlantParams, description of where they came from, sha256 or None)."""
+    """(PlantParams, description of where they came from, sha256 or None).
+
+    ``provenance.params_file`` is either a path, or (as ``hydroarc tune`` writes it) a text
+    starting with "bundled" for the bundled defaults; a recorded ``params_sha256`` must match
+    the file found, so a parameter file edited after tuning is not exported silently.
+    """
     if params_path is not None:
         p = Path(params_path)
         return io.load_params(p), str(p), _sha256(p) if p.is_file() else None
     prov = doc.get("provenance") or {}
-    ref = prov.get("params_file") if isinstance(prov, dict) else None
-    if not ref:
-        return io.load_params(None), "bundled defaults (data/plant_params.json)", None
-    if not isinstance(ref, str):
+    prov = prov if isinstance(prov, dict) else {}
+    ref = prov.get("params_file")
+    recorded = _recorded_sha(prov)
+    if ref is not None and not isinstance(ref, str):
         raise io.InputError(f"expected a file name, got {ref!r}", gains_path,
                             "provenance.params_file")
-    p = _resolve_params_file(ref, gains_path)
-    if not p.is_file():
-        raise io.InputError(f"names the parameter file {ref!r}, which is not found (looked in "
-                            f"the current folder and beside the gains file); pass --params",
-                            gains_path, "provenance.params_file")
+    if not ref or ref.strip().lower().startswith("bundled"):
+        p, params, src = io.data_path(io.DEFAULT_PARAMS_FILE), io.load_params(None), \
+            "bundled defaults (data/plant_params.json)"
+    else:
+        p = _resolve_params_file(ref, gains_path)
+        if not p.is_file():
+            raise io.InputError(f"names the parameter file {ref!r}, which is not found (looked "
+                                f"in the current folder and beside the gains file); pass "
+                                f"--params", gains_path, "provenance.params_file")
+        params, src = io.load_params(p), str(p)
     digest = _sha256(p)
-    recorded = next((prov[k] for k in ("params_sha256", "params_hash") if k in prov), None)
-    if isinstance(recorded, str) and re.fullmatch(r"(sha256:)?[0-9a-fA-F]{64}", recorded):
-        if recorded.split(":")[-1].lower() != digest:
-            raise io.InputError(f"the parameter file {str(p)!r} changed since the gains were "
-                                f"tuned (sha256 differs from the recorded one); pass --params "
-                                f"to export against a file explicitly", gains_path,
-                                "provenance.params_sha256")
-    return io.load_params(p), str(p), digest
+    if recorded is not None and recorded != digest:
+        raise io.InputError(f"the parameter file {str(p)!r} changed since the gains were tuned "
+                            f"(its sha256 differs from the recorded one); pass --params to "
+                            f"export against a file explicitly", gains_path,
+                            "provenance.params_sha256")
+    return params, src, digest
 
 
 def _floats(a):
@@ -182,8 +197,9 @@ def build_export(gains_path, params_path=None, Ts: float | None = None,
 
     The plant constants come from ``params_path`` if given, else from the file named by the
     gains file's ``provenance.params_file`` (checked against ``provenance.params_sha256``
-    when recorded), else from the bundled defaults. ``Ts`` defaults to the file's
-    ``Ts_s`` (top level or in provenance), else 1 ms. Raises :class:`InputError` for bad
+    when recorded; "bundled ..." means the bundled defaults), else from the bundled
+    defaults. ``Ts`` defaults to the file's ``Ts_s`` (top level or in provenance) or
+    provenance ``Ts``, else 1 ms. Raises :class:`InputError` for bad
     input and for gains that are not validated unless ``force``.
     """
     gains_path = Path(gains_path)
@@ -198,7 +214,9 @@ def build_export(gains_path, params_path=None, Ts: float | None = None,
                             gains_path, "validated")
     prov = doc.get("provenance") or {}
     if Ts is None:
-        Ts = doc.get("Ts_s", prov.get("Ts_s") if isinstance(prov, dict) else None) or DEFAULT_TS
+        p = prov if isinstance(prov, dict) else {}
+        Ts = next((v for v in (doc.get("Ts_s"), p.get("Ts_s"), p.get("Ts")) if v is not None),
+                  DEFAULT_TS)
     if isinstance(Ts, bool) or not isinstance(Ts, (int, float)) or not (
             math.isfinite(Ts) and Ts > 0):
         raise io.InputError(f"Ts must be a number of seconds > 0, got {Ts!r}", gains_path, "Ts_s")
