@@ -65,8 +65,31 @@ class Blocks(NamedTuple):
 
 
 @dataclass(frozen=True)
+class FitSpec:
+    """The static structure of a fit (hashable: a change retraces, values do not)."""
+
+    names: tuple
+    Ts: float
+    config: PlantConfig = PlantConfig()
+
+    @property
+    def kinds(self):
+        return tuple(FITTABLE[n] for n in self.names)
+
+
+class FitData(NamedTuple):
+    """The traced inputs of a fit: base plant, initial values, noise std, the segments. Passed
+    as arguments (not closed over) so a second fit of the same shapes reuses the compilation."""
+
+    base: PlantParams
+    p_init: jnp.ndarray  # (G,) values at theta = 0
+    sigma: jnp.ndarray  # (3,) noise std of x, p1, p2
+    segs: Segments
+
+
+@dataclass(frozen=True)
 class FitProblem:
-    """Everything static about one fit: which parameters, the base plant, the segments."""
+    """One fit: which parameters, the base plant, the segments."""
 
     names: tuple
     base: PlantParams
@@ -77,8 +100,17 @@ class FitProblem:
     config: PlantConfig = PlantConfig()
 
     @property
+    def spec(self) -> FitSpec:
+        return FitSpec(tuple(self.names), float(self.Ts), self.config)
+
+    @property
     def kinds(self):
-        return [FITTABLE[n] for n in self.names]
+        return self.spec.kinds
+
+    def data(self) -> FitData:
+        base = PlantParams(*(jnp.asarray(v, dtype=float) for v in self.base))
+        return FitData(base, jnp.asarray(self.p_init, dtype=float),
+                       jnp.asarray(self.sigma, dtype=float), Segments(*(jnp.asarray(a) for a in self.segs)))
 
 
 def initial_values(names, params: PlantParams) -> np.ndarray:
@@ -91,15 +123,19 @@ def initial_values(names, params: PlantParams) -> np.ndarray:
     return np.array(vals)
 
 
-def unpack(theta, prob: FitProblem) -> dict:
+def unpack(theta, p_init, spec: FitSpec) -> dict:
     """theta -> {name: physical value}."""
     out = {}
-    for i, (n, (kind, scale)) in enumerate(zip(prob.names, prob.kinds)):
+    for i, (n, (kind, scale)) in enumerate(zip(spec.names, spec.kinds)):
         if kind == "log":
-            out[n] = prob.p_init[i] * jnp.exp(theta[i])
+            out[n] = p_init[i] * jnp.exp(theta[i])
         else:
-            out[n] = prob.p_init[i] + scale * theta[i]
+            out[n] = p_init[i] + scale * theta[i]
     return out
+
+
+def physical_values(theta, prob: FitProblem) -> dict:
+    return {k: float(v) for k, v in unpack(np.asarray(theta), np.asarray(prob.p_init), prob.spec).items()}
 
 
 def physical_jacobian(theta, prob: FitProblem) -> np.ndarray:
@@ -146,69 +182,74 @@ def simulate_segment(params: PlantParams, state0, u, u_pre, Ts, config: PlantCon
     return states[:, jnp.array([X, P1, P2])]
 
 
-def segment_params(theta, prob: FitProblem, payload_kg, Ps, Pr) -> PlantParams:
-    return prob.base._replace(**unpack(theta, prob), payload_kg=payload_kg, Ps=Ps, Pr=Pr)
+def segment_params(theta, data: FitData, spec: FitSpec, seg) -> PlantParams:
+    return data.base._replace(**unpack(theta, data.p_init, spec), payload_kg=seg.payload_kg,
+                              Ps=seg.Ps, Pr=seg.Pr)
 
 
-def _residual(theta, delta, seg, prob: FitProblem):
-    """Weighted residuals (L*3,) of one segment; ``seg`` is one row of Segments."""
-    p = segment_params(theta, prob, seg.payload_kg, seg.Ps, seg.Pr)
+def _predict_one(theta, delta, seg, data: FitData, spec: FitSpec):
+    p = segment_params(theta, data, spec, seg)
     state0 = seg.state0 + jnp.asarray(STATE_SCALE) * delta
-    pred = simulate_segment(p, state0, seg.u, seg.u_pre, prob.Ts, prob.config)
-    r = (pred - seg.meas) / jnp.asarray(prob.sigma) * seg.mask[:, None]
+    return simulate_segment(p, state0, seg.u, seg.u_pre, spec.Ts, spec.config)
+
+
+def _residual(theta, delta, seg, data: FitData, spec: FitSpec):
+    """Weighted residuals (L*3,) of one segment; ``seg`` is one row of Segments."""
+    pred = _predict_one(theta, delta, seg, data, spec)
+    r = (pred - seg.meas) / data.sigma * seg.mask[:, None]
     return r.reshape(-1)
 
 
-def _segs_jnp(segs: Segments):
-    return Segments(*(jnp.asarray(a) for a in segs))
+@partial(jax.jit, static_argnames=("spec",))
+def gauss_newton_blocks(theta, deltas, data: FitData, spec: FitSpec) -> Blocks:
+    """Per-segment forward-mode Jacobians, reduced to the blocks of J^T J and J^T r."""
+    res = partial(_residual, data=data, spec=spec)
+
+    def one(delta, seg):
+        r = res(theta, delta, seg)
+        Jg, Jl = jax.jacfwd(res, argnums=(0, 1))(theta, delta, seg)
+        return Jg.T @ Jg, Jg.T @ r, Jg.T @ Jl, Jl.T @ Jl, Jl.T @ r, r @ r
+
+    A, a, B, C, c, cost = jax.vmap(one)(deltas, data.segs)
+    return Blocks(A.sum(0), a.sum(0), B, C, c, cost.sum())
+
+
+@partial(jax.jit, static_argnames=("spec",))
+def predict_segments(theta, deltas, data: FitData, spec: FitSpec):
+    """(S, L, 3) simulated x, p1, p2 of all segments (vmapped)."""
+    return jax.vmap(lambda d, s: _predict_one(theta, d, s, data, spec))(deltas, data.segs)
 
 
 class Solver:
-    """Jitted pieces of the fit for one FitProblem (compiled once, reused every iteration)."""
+    """The fit's two compiled functions bound to one problem: the stacked predictions (cost,
+    report and validation are computed from them in numpy) and the Gauss-Newton blocks."""
 
     def __init__(self, prob: FitProblem):
         self.prob = prob
-        self.segs = _segs_jnp(prob.segs)
-        res = partial(_residual, prob=prob)
-
-        def seg_cost(theta, delta, seg):
-            r = res(theta, delta, seg)
-            return r @ r
-
-        def blocks(theta, deltas, segs):
-            def one(delta, seg):
-                r = res(theta, delta, seg)
-                Jg, Jl = jax.jacfwd(res, argnums=(0, 1))(theta, delta, seg)
-                return Jg.T @ Jg, Jg.T @ r, Jg.T @ Jl, Jl.T @ Jl, Jl.T @ r, r @ r
-            A, a, B, C, c, cost = jax.vmap(one)(deltas, segs)
-            return Blocks(A.sum(0), a.sum(0), B, C, c, cost.sum())
-
-        def costs(theta, deltas, segs):
-            return jax.vmap(lambda d, s: seg_cost(theta, d, s))(deltas, segs)
-
-        def predict(theta, deltas, segs):
-            def one(delta, seg):
-                p = segment_params(theta, prob, seg.payload_kg, seg.Ps, seg.Pr)
-                s0 = seg.state0 + jnp.asarray(STATE_SCALE) * delta
-                return simulate_segment(p, s0, seg.u, seg.u_pre, prob.Ts, prob.config)
-            return jax.vmap(one)(deltas, segs)
-
-        self._blocks = jax.jit(blocks)
-        self._costs = jax.jit(costs)
-        self._predict = jax.jit(predict)
+        self.spec = prob.spec
+        self.data = prob.data()
 
     def blocks(self, theta, deltas) -> Blocks:
-        return self._blocks(jnp.asarray(theta), jnp.asarray(deltas), self.segs)
-
-    def cost(self, theta, deltas) -> float:
-        c = np.asarray(self._costs(jnp.asarray(theta), jnp.asarray(deltas), self.segs))
-        return float(c.sum()) if np.all(np.isfinite(c)) else float("inf")
-
-    def segment_costs(self, theta, deltas) -> np.ndarray:
-        return np.asarray(self._costs(jnp.asarray(theta), jnp.asarray(deltas), self.segs))
+        return gauss_newton_blocks(jnp.asarray(theta), jnp.asarray(deltas), self.data, self.spec)
 
     def predict(self, theta, deltas) -> np.ndarray:
-        return np.asarray(self._predict(jnp.asarray(theta), jnp.asarray(deltas), self.segs))
+        """(S, L, 3) simulated x, p1, p2 of every segment."""
+        return np.asarray(predict_segments(jnp.asarray(theta), jnp.asarray(deltas), self.data, self.spec))
+
+    def residuals(self, theta, deltas) -> np.ndarray:
+        """(S, L, 3) weighted residuals, zero on padding."""
+        segs = self.prob.segs
+        with np.errstate(invalid="ignore", over="ignore"):
+            return (self.predict(theta, deltas) - segs.meas) / self.prob.sigma * segs.mask[..., None]
+
+    def segment_costs(self, theta, deltas) -> np.ndarray:
+        r = self.residuals(theta, deltas)
+        with np.errstate(invalid="ignore", over="ignore"):
+            return np.sum(r * r, axis=(1, 2))
+
+    def cost(self, theta, deltas) -> float:
+        c = self.segment_costs(theta, deltas)
+        return float(c.sum()) if np.all(np.isfinite(c)) else float("inf")
 
 
 @jax.jit
@@ -258,17 +299,24 @@ class LMResult:
     failure: str | None = None
 
 
-def levenberg_marquardt(solver: Solver, theta0, free, max_iter: int = 40, tol: float = 1e-9,
+def levenberg_marquardt(solver: Solver, theta0, free, max_iter: int = 40, ftol: float = 1e-2,
                         progress: Callable | None = None) -> LMResult:
     """Minimise the sum of squared residuals. ``progress(it, cost, lam)`` after each
     iteration (the CLI's tqdm bar). A non-finite cost at the start is a failure (reported,
-    not raised); a non-finite trial step is rejected like any step that does not descend."""
+    not raised); a non-finite trial step is rejected like any step that does not descend.
+
+    Stops when an iteration lowers the cost by less than ``ftol``: the residuals are in units
+    of the noise, so the cost is a chi-square, and a change of 0.01 in it moves no estimate
+    by more than a small fraction of its standard error.
+    """
     S = solver.prob.segs.u.shape[0]
     theta = np.asarray(theta0, float)
     deltas = np.zeros((S, 4))
     free = jnp.asarray(free)
     cost = solver.cost(theta, deltas)
     hist = [(0, cost, float("nan"))]
+    if progress:
+        progress(0, cost, float("nan"))
     if not np.isfinite(cost):
         bad = np.nonzero(~np.isfinite(solver.segment_costs(theta, deltas)))[0]
         return LMResult(theta, deltas, cost, 0, False, hist,
@@ -300,12 +348,12 @@ def levenberg_marquardt(solver: Solver, theta0, free, max_iter: int = 40, tol: f
             if progress:
                 progress(it, cost, lam)
             break
-        rel = (cost - new_cost) / max(cost, 1e-300)
+        decrease = cost - new_cost
         theta, deltas, cost = theta + dg, deltas + dl, new_cost
         hist.append((it, cost, lam))
         if progress:
             progress(it, cost, lam)
-        if rel < tol or np.max(np.abs(dg)) < 1e-8:
+        if decrease < ftol:
             converged = True
             break
     return LMResult(theta, deltas, cost, it, converged, hist)

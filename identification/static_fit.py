@@ -55,10 +55,23 @@ def valve_state(u, Ts, params: PlantParams, config: PlantConfig = PlantConfig())
 
 
 @jax.jit
-def _inertial_force(x, v, params: PlantParams):
+def _kinematics_grid(x, params: PlantParams):
     _, dq, d2q = jax.vmap(lambda xx: kinematics(xx, params))(x)
+    return dq, d2q
+
+
+def _inertial_force(x, v, params: PlantParams):
+    """((J0 + J1) q' q'' v^2, the effective mass (J0 + J1) q'^2) at positions ``x``.
+
+    q' and q'' come from autodiff of the geometry on a fixed grid over the stroke (one
+    compilation for every window) and are interpolated; they are smooth, so 2001 points give
+    errors far below the force resolution.
+    """
+    grid = np.linspace(-0.01, params.stroke + 0.01, 2001)
+    dq, d2q = (np.asarray(a) for a in _kinematics_grid(jnp.asarray(grid), params))
+    dq_x, d2q_x = np.interp(x, grid, dq), np.interp(x, grid, d2q)
     J = params.J0 + params.J1
-    return J * dq * d2q * v * v, J * dq * dq
+    return J * dq_x * d2q_x * v * v, J * dq_x * dq_x
 
 
 @dataclass
@@ -96,7 +109,7 @@ def window_data(logs, windows, params: PlantParams, contexts,
         s1 = np.where(pos, s(Ps - p1), s(p1 - Pr))
         s2 = np.where(pos, s(p2 - Pr), s(Ps - p2))
         pp = params._replace(payload_kg=ctx["payload_kg"])
-        f_in, m_eff = (np.asarray(a) for a in _inertial_force(jnp.asarray(x), jnp.full(x.shape, w.v), pp))
+        f_in, m_eff = _inertial_force(x, w.v, pp)
         # Residual acceleration: the loop never holds the speed exactly (a limit cycle of a few
         # Hz, a slow drift). Its mean over the window is the change of the smoothed velocity
         # across it (the smoothing commutes with d/dt), times the mean effective mass.

@@ -1,0 +1,152 @@
+"""``hydroarc synth-logs`` and ``hydroarc identify``: thin wrappers over the library."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from hydroarc_jax.io import InputError
+
+SYNTH_HELP = """\
+Write synthetic constant-velocity test logs (one CSV per run) and the truth.json they were
+generated from. Each run is the closed loop (ARC1 by default) on the truth plant with the 10 Hz
+valve, accelerating, holding one speed and decelerating, once extending and once retracting
+per speed; 1 kHz; sensor noise per the spec (x 0.3 mm, p 0.3 bar). The default truth differs
+from the bundled defaults in kq1, kq2, beta_e and friction, and carries a 10 kg payload."""
+
+IDENTIFY_HELP = """\
+Identify kq1, kq2, beta_e and the friction curve (Fc, Fs, vs, b_v) from constant-velocity test
+logs. Static stage: flow gains and friction points from the detected steady windows. Dynamic
+stage: the differentiable plant driven by the logged valve command, fitted by output error over
+multiple-shooting segments (Levenberg-Marquardt), with Gauss-Newton standard errors and 95 %
+intervals. Writes the full parameter set (identified fields replaced) to --out.
+
+CSV format: header row with t, x, p1, p2, u (optional v, ps, pr); units as name[unit]
+(t[ms], x[mm], v[mm/s], p[bar|MPa|kPa|psi|Pa]); '#' comments; '# key: value' metadata before
+the header (e.g. '# payload_kg: 45'). See docs/identification.md."""
+
+
+def _speeds(text):
+    try:
+        vals = tuple(float(s) for s in text.split(",") if s.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a comma-separated list of speeds") from None
+    if not vals or any(not 0.0 < v <= 1.0 for v in vals):
+        raise argparse.ArgumentTypeError("speeds must be in (0, 1] m/s")
+    return vals
+
+
+def synth_main(args) -> int:
+    from hydroarc_jax import io
+
+    from .synth import DEFAULT_SPEEDS, default_truth, synth_logs
+
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise InputError("exists and is not a folder", out, field="--out")
+    truth = io.load_params(args.params) if args.params else default_truth()
+    if args.payload is not None:
+        if args.payload < 0:
+            raise InputError("must be >= 0", field="--payload")
+        truth = truth._replace(payload_kg=args.payload)
+    print(f"hydroarc synth-logs: simulating {2 * len(args.speeds or DEFAULT_SPEEDS)} closed-loop "
+          f"runs ({args.controller}) ...", file=sys.stderr)
+    logs = synth_logs(out, seed=args.seed, truth=truth, speeds=args.speeds or DEFAULT_SPEEDS,
+                      controller=args.controller, noise=not args.no_noise)
+    print(f"wrote {len(logs)} logs and truth.json to {out}")
+    return 0
+
+
+def identify_main(args) -> int:
+    from tqdm import tqdm
+
+    from .api import identify
+    from .logs import parse_column_map
+
+    out = Path(args.out)
+    if out.is_dir():
+        raise InputError("is a folder; give a file name such as params.json", out, field="--out")
+    if args.report is not None and Path(args.report).exists() and not Path(args.report).is_dir():
+        raise InputError("exists and is not a folder", args.report, field="--report")
+    columns = parse_column_map(args.columns)
+    bar = None
+
+    def progress(it, cost, lam):
+        nonlocal bar
+        if args.quiet:
+            return
+        if bar is None:
+            bar = tqdm(total=args.max_iter, desc="dynamic fit (LM)", unit="it", file=sys.stderr)
+        if it > 0:
+            bar.update(1)
+        bar.set_postfix(cost=f"{cost:.6g}", damping=f"{lam:.2g}")
+
+    if not args.quiet:
+        print("hydroarc identify: loading logs, static stage, compiling the plant model "
+              "(first call takes a while) ...", file=sys.stderr)
+    try:
+        res = identify(args.logs, init=args.init, fix=args.fix, validate=args.validate,
+                       columns=columns, fit_offset=args.fit_offset, fit_valve=args.fit_valve,
+                       fit_leakage=args.fit_leakage, dynamic=not args.static_only,
+                       segment_s=args.segment_s, max_iter=args.max_iter, progress=progress)
+    finally:
+        if bar is not None:
+            bar.close()
+    # Everything is computed and checked: only now are files written.
+    res.save(out)
+    if args.report is not None:
+        res.write_report(args.report)
+    print(f"{'parameter':>12s} {'value':>12s} {'std. error':>11s}   95 % interval")
+    for name, se in res.std_errors.items():
+        v = float(getattr(res.params, name))
+        lo, hi = res.intervals.get(name, (float("nan"), float("nan")))
+        print(f"{name:>12s} {v:12.5g} {se:11.3g}   [{lo:.5g}, {hi:.5g}]")
+    for w in res.warnings:
+        print(f"warning: {w}", file=sys.stderr)
+    print(f"wrote {out}" + (f" and the report in {args.report}" if args.report else ""))
+    return 1 if res.fit["dynamic"]["status"] == "failed" else 0
+
+
+def register(subparsers) -> None:
+    from .synth import DEFAULT_SPEEDS
+
+    p = subparsers.add_parser("synth-logs", help="write synthetic constant-velocity test logs",
+                              description=SYNTH_HELP,
+                              formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--out", required=True, metavar="DIR", help="folder for the CSV logs and truth.json")
+    p.add_argument("--seed", type=int, default=0, help="sensor-noise seed (default 0)")
+    p.add_argument("--params", metavar="TRUTH.json",
+                   help="truth plant parameter file (default: the built-in synthetic truth)")
+    p.add_argument("--speeds", type=_speeds, metavar="V1,V2,...",
+                   help=f"constant speeds in m/s (default {','.join(map(str, DEFAULT_SPEEDS))})")
+    p.add_argument("--payload", type=float, metavar="KG", help="payload of the truth plant, kg")
+    p.add_argument("--controller", choices=("arc1", "arc2", "pid"), default="arc1",
+                   help="closed-loop controller of the test runs (default arc1)")
+    p.add_argument("--no-noise", action="store_true", help="exact measurements")
+    p.set_defaults(func=synth_main)
+
+    q = subparsers.add_parser("identify", help="identify flow gains, bulk modulus and friction from logs",
+                              description=IDENTIFY_HELP,
+                              formatter_class=argparse.RawDescriptionHelpFormatter)
+    q.add_argument("logs", nargs="+", metavar="LOGS", help="CSV log files or folders of them")
+    q.add_argument("--out", required=True, metavar="params.json", help="output parameter file")
+    q.add_argument("--report", metavar="DIR", help="write report.md and figures to DIR")
+    q.add_argument("--fix", action="append", metavar="NAME=VALUE", default=[],
+                   help="hold a parameter fixed (any plant parameter; repeatable)")
+    q.add_argument("--init", metavar="FILE",
+                   help="initial/base parameter file (default: the bundled plant); fields that "
+                   "are not identified are copied from it")
+    q.add_argument("--validate", nargs="+", metavar="LOGS", default=None,
+                   help="held-out logs to predict with the identified parameters (report)")
+    q.add_argument("--columns", metavar="NAME=COL,...",
+                   help="map file column names to t, x, v, p1, p2, ps, pr, u (e.g. time=t,pos=x)")
+    q.add_argument("--fit-offset", action="store_true", help="also fit the valve null offset")
+    q.add_argument("--fit-valve", action="store_true", help="also fit the valve bandwidth valve_hz")
+    q.add_argument("--fit-leakage", action="store_true", help="also fit the leakages Ctm, Cem1, Cem2")
+    q.add_argument("--static-only", action="store_true", help="skip the dynamic stage")
+    q.add_argument("--segment-s", type=float, default=0.25, metavar="S",
+                   help="multiple-shooting segment length in s (default 0.25)")
+    q.add_argument("--max-iter", type=int, default=40, help="Levenberg-Marquardt iteration limit")
+    q.add_argument("--quiet", action="store_true", help="no progress display")
+    q.set_defaults(func=identify_main)
