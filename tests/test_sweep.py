@@ -251,3 +251,33 @@ def test_cli_bad_input_exit_2_nothing_written(tmp_path, capsys, argv):
     assert "error" in err
     if "kq=1:2:3" in argv:
         assert "valid names: kp, k2s, k3s" in err
+
+
+def test_report_from_fake_results_marks_divergence_and_writes_everything(tmp_path):
+    """The report layer alone (no rollouts): a 3-D grid with diverged points, errors over
+    three decades (log colour scale), the paper's point outside one axis."""
+    rng = np.random.default_rng(2)
+    grid = {"kp": np.array([5.0, 20.0, 60.0]), "k2s": np.array([10.0, 30.0]),
+            "gamma2": np.array([0.5, 1.0])}  # paper's gamma2 = 0.15 is outside
+    pts = sw.grid_points(grid)
+    G = sw.n_points(pts)
+    div = np.zeros((G, 2, 1), bool)
+    div[0] = True  # the first point diverges in every scenario
+    raw = {"fast-p2p": _fake_metrics(G, 2, 1, rng, div)}
+    raw["fast-p2p"] = raw["fast-p2p"]._replace(
+        max_error=np.logspace(-4, -1, G)[:, None, None] * np.ones((G, 2, 1)))
+    ref_raw = {"fast-p2p": _fake_metrics(1, 2, 1, rng)}
+    res = sw.summarize("arc1", grid, {"k3s": 19.0}, ArcGains(), pts, raw, [0.0, 45.0],
+                       ["fast-p2p"], [0], "mean_max_error_m",
+                       {n: sw.gain_value(ArcGains(), n) for n in sw.ARC_SWEEP_NAMES}, ref_raw)
+    assert res.best_index == 1  # point 0 has the lowest error but diverged
+    from tuning.sweep_report import write_sweep_outputs
+
+    paths = write_sweep_outputs(res, tmp_path / "r")
+    names = sorted(p.name for p in paths)
+    assert names == ["best_gains.json", "heatmap_k2s_gamma2.png", "heatmap_kp_gamma2.png",
+                     "heatmap_kp_k2s.png", "sweep.csv", "sweep.json"]
+    doc = json.loads((tmp_path / "r" / "sweep.json").read_text())
+    assert doc["best"]["index"] == 1 and doc["points"][0]["diverged_fraction"] == 1.0
+    assert doc["best_over_reference"]["mean_max_error_m"] == pytest.approx(
+        res.metrics["mean_max_error_m"][1] / res.reference_metrics["mean_max_error_m"])

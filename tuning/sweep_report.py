@@ -107,6 +107,7 @@ def heatmaps(res: SweepResult) -> dict:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     from matplotlib.colors import LogNorm, Normalize
+    from matplotlib.patches import Patch
 
     names = list(res.grid)
     shape = res.shape
@@ -155,9 +156,10 @@ def heatmaps(res: SweepResult) -> dict:
             ax.set_facecolor("0.8")
             pcm = ax.pcolormesh(_edges(xj), _edges(xi), zmask, norm=norm, cmap="viridis",
                                 shading="flat")
-            if div.any():
+            if div.any():  # diverged cells: masked above, shown in grey
                 ax.pcolormesh(_edges(xj), _edges(xi), np.ma.masked_where(~div, np.ones_like(z)),
-                              cmap="Greys", vmin=0, vmax=2, hatch="xx", shading="flat")
+                              cmap="Greys", vmin=0, vmax=2, shading="flat")
+
             fig.colorbar(pcm, ax=ax, label=unit or None)
             ax.plot(xj[best_idx[j]], xi[best_idx[i]], "*", ms=16, color="gold", mec="k",
                     label="best")
@@ -172,6 +174,9 @@ def heatmaps(res: SweepResult) -> dict:
                                   f" ({reference_label(res.controller)} point outside)"),
                          fontsize=9)
         handles, labels = axs[0].get_legend_handles_labels()
+        if diverged[index].any():
+            handles.append(Patch(color=plt.get_cmap("Greys")(0.5)))
+            labels.append("diverged")
         fig.legend(handles, labels, loc="lower center", ncol=len(labels), fontsize=8,
                    frameon=False)
         sup = f"{res.controller} sweep: {ni} x {nj}"
