@@ -1,0 +1,143 @@
+"""Which gains are tuned, and the log parametrisation that keeps them positive.
+
+The optimiser works on ``theta = log(g)`` for the tuned gains ``g`` (all positive), so a step
+changes a gain by a factor, gains of very different scales (kp ~ 20, Gamma_1 ~ 0.01) share one
+learning rate, and a gain can never cross zero. User bounds ``[lo, hi]`` are a box in log space:
+after every step theta is clipped into it (a projected gradient step), which is exact and
+reproducible on resume.
+
+Names: ARC ``kp, k2s, k3s, gamma1 .. gamma6, w2, w3, wf`` (``gamma<i>`` is the adaptation rate
+of theta<i>, entry i-1 of ``ArcGains.gamma``); PID ``Kp, Ki, Kd, Kvff, Kaff, wf``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import jax.numpy as jnp
+import numpy as np
+
+from hydroarc_jax.params import N_THETA, ArcGains, PidGains
+
+#: Default tuned sets: the feedback gains and the two adaptation rates the paper uses (ARC);
+#: the gains the classical PID+FF design sets (PID).
+DEFAULT_TUNED = {
+    "arc1": ("kp", "k2s", "k3s", "gamma1", "gamma2"),
+    "arc2": ("kp", "k2s", "k3s", "gamma1", "gamma2"),
+    "pid": ("Kp", "Ki", "Kvff"),
+}
+
+#: Default bounds (wide: they keep the search physical, not tight).
+DEFAULT_BOUNDS = {
+    "kp": (1.0, 300.0), "k2s": (1.0, 300.0), "k3s": (1.0, 300.0),
+    **{f"gamma{i + 1}": (1e-5, 100.0) for i in range(N_THETA)},
+    "w2": (0.01, 100.0), "w3": (0.01, 100.0), "wf": (5.0, 300.0),
+    "Kp": (1.0, 1e4), "Ki": (1e-2, 1e5), "Kd": (1e-4, 1e3), "Kvff": (0.1, 1e3),
+    "Kaff": (1e-4, 1e3),
+}
+
+
+def tunable_names(controller: str) -> tuple:
+    if controller == "pid":
+        return PidGains._fields
+    return ("kp", "k2s", "k3s") + tuple(f"gamma{i + 1}" for i in range(N_THETA)) + (
+        "w2", "w3", "wf")
+
+
+def _get(gains, name):
+    if name.startswith("gamma"):
+        return float(np.asarray(gains.gamma)[int(name[5:]) - 1])
+    return float(getattr(gains, name))
+
+
+@dataclass(frozen=True)
+class GainSpace:
+    """The map between a vector theta (log of the tuned gains) and a full gains pytree."""
+
+    controller: str
+    base: object  # ArcGains or PidGains: the untuned values
+    names: tuple
+    lo: tuple  # bounds of the gains (not of the logs)
+    hi: tuple
+
+    @staticmethod
+    def create(controller: str, base, names=None, bounds: dict | None = None) -> "GainSpace":
+        """Raise ValueError for an unknown name, a bad bound, or a start outside (0, inf)."""
+        names = tuple(names) if names else DEFAULT_TUNED[controller]
+        valid = tunable_names(controller)
+        unknown = [n for n in names if n not in valid]
+        if unknown:
+            raise ValueError(f"unknown gain(s) {unknown} for {controller}; valid: {', '.join(valid)}")
+        if len(set(names)) != len(names):
+            raise ValueError(f"gain names repeated in {list(names)}")
+        bounds = dict(bounds or {})
+        bad = [n for n in bounds if n not in names]
+        if bad:
+            raise ValueError(f"bounds given for gain(s) {bad} that are not tuned; tuned: "
+                             f"{', '.join(names)}")
+        lo, hi = [], []
+        for n in names:
+            a, b = bounds.get(n, DEFAULT_BOUNDS[n])
+            if not (np.isfinite(a) and np.isfinite(b) and 0 < a < b):
+                raise ValueError(f"bounds of {n} must satisfy 0 < lo < hi, got {a}:{b}")
+            v = _get(base, n)
+            if not v > 0:
+                raise ValueError(f"initial {n} = {v} must be > 0 to be tuned in log space "
+                                 f"(give a positive start with --init)")
+            if not a <= v <= b:
+                raise ValueError(f"initial {n} = {v} is outside its bounds [{a}, {b}]")
+            lo.append(float(a))
+            hi.append(float(b))
+        base = type(base)(*(np.asarray(v, dtype=float) for v in base))
+        return GainSpace(controller, base, names, tuple(lo), tuple(hi))
+
+    @property
+    def size(self) -> int:
+        return len(self.names)
+
+    def initial_theta(self) -> np.ndarray:
+        return np.log(np.array([_get(self.base, n) for n in self.names]))
+
+    def log_bounds(self):
+        return np.log(np.array(self.lo)), np.log(np.array(self.hi))
+
+    def clip(self, theta):
+        lo, hi = self.log_bounds()
+        return np.clip(np.asarray(theta, dtype=float), lo, hi)
+
+    def to_gains(self, theta):
+        """Gains pytree (jnp leaves) with the tuned entries exp(theta); traceable."""
+        return gains_from_theta(theta, self.base, self.names)
+
+    def values(self, theta) -> dict:
+        """{name: gain} for reporting (plain floats)."""
+        return {n: float(np.exp(t)) for n, t in zip(self.names, np.asarray(theta))}
+
+    def start_values(self) -> dict:
+        """{name: initial gain}, exactly as given."""
+        return {n: _get(self.base, n) for n in self.names}
+
+    def gains_numpy(self, theta):
+        """Gains with plain numpy/float leaves, ready for ``io.save_gains``."""
+        g = self.to_gains(jnp.asarray(theta))
+        return type(g)(*(np.asarray(v, dtype=float) for v in g))
+
+
+def gains_from_theta(theta, base, names):
+    """``base`` with the gains ``names`` replaced by exp(theta) (traceable in theta and base;
+    ``names`` is static)."""
+    values = {f: jnp.asarray(v, dtype=float) for f, v in base._asdict().items()}
+    for i, n in enumerate(names):
+        g = jnp.exp(theta[i])
+        if n.startswith("gamma"):
+            values["gamma"] = values["gamma"].at[int(n[5:]) - 1].set(g)
+        else:
+            values[n] = g
+    return type(base)(**values)
+
+
+def is_arc(controller: str) -> bool:
+    return controller in ("arc1", "arc2")
+
+
+__all__ = ["GainSpace", "DEFAULT_TUNED", "DEFAULT_BOUNDS", "tunable_names", "ArcGains", "PidGains"]
