@@ -15,7 +15,7 @@ $(VENV)/.installed: $(SOURCES)
 
 ## demo: the main job on the bundled defaults (see README)
 demo: $(VENV)/.installed
-	$(VENV)/bin/hydroarc compare --out $(OUT)/compare
+	$(VENV)/bin/hydroarc pipeline --out $(OUT)/pipeline
 
 ## test: the test suite (slow tests excluded; under 10 minutes on 2 cores)
 test: $(VENV)/.installed

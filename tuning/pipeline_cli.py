@@ -1,0 +1,63 @@
+"""``hydroarc pipeline``: the whole job (identify, tune, validate, export, compare, report)."""
+
+from __future__ import annotations
+
+import argparse
+
+from hydroarc_jax.io import InputError
+
+
+def _csv_floats(text):
+    try:
+        return tuple(float(v) for v in text.split(",") if v.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {text!r}") from None
+
+
+def register(sub):
+    p = sub.add_parser(
+        "pipeline",
+        help="the whole job: identify from logs, tune, validate, export, report",
+        description="Identify the plant from constant-velocity CSV logs (default: the bundled "
+        "synthetic set), tune the controller on the identified plant over a payload batch, "
+        "validate on held-out payloads and noise seeds, export validated gains for a "
+        "real-time target, and compare tuned against initial gains. Writes OUT/report.md "
+        "and each stage's files under OUT/identify, OUT/tune, OUT/export. Exit code 1 if the "
+        "tuned gains fail validation (nothing is exported then), 2 on bad input.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    p.add_argument("logs", nargs="*", help="CSV logs or folders (default: bundled data/logs)")
+    p.add_argument("--controller", choices=("arc1", "arc2", "pid"), default="arc1")
+    p.add_argument("--iterations", type=int, default=30, help="tuning iterations (Adam)")
+    p.add_argument("--horizon-s", type=float, default=1.5,
+                   help="tuning horizon: the first SECONDS of each experiment")
+    p.add_argument("--payloads-kg", type=_csv_floats, default=(0.0, 15.0, 30.0, 45.0),
+                   help="tuning payloads, comma-separated")
+    p.add_argument("--experiments", default="fast-p2p,sine", help="tuning experiments")
+    p.add_argument("--seeds", type=int, default=1, help="noise seeds per scenario")
+    p.add_argument("--formats", default="json,toml,c-header",
+                   help="export formats (json, toml, c-header, csv)")
+    p.add_argument("--resume", action="store_true",
+                   help="continue an interrupted tuning from OUT/tune/checkpoint.json")
+    p.add_argument("--out", default="out/pipeline", metavar="DIR", help="output folder")
+    p.set_defaults(func=cmd_pipeline)
+
+
+def cmd_pipeline(args) -> int:
+    from .pipeline import EXPORT_FORMATS, run_pipeline
+
+    formats = [f.strip() for f in args.formats.split(",") if f.strip()]
+    bad = [f for f in formats if f not in EXPORT_FORMATS]
+    if bad:
+        raise InputError(f"unknown export format(s) {bad}; valid: {', '.join(EXPORT_FORMATS)}",
+                         field="--formats")
+    if args.iterations < 1:
+        raise InputError("must be >= 1", field="--iterations")
+    if not args.horizon_s > 0:
+        raise InputError("must be > 0", field="--horizon-s")
+    res = run_pipeline(args.logs or None, args.out, controller=args.controller,
+                       iterations=args.iterations, horizon_s=args.horizon_s,
+                       payloads_kg=args.payloads_kg, seeds=args.seeds,
+                       experiments=[e.strip() for e in args.experiments.split(",") if e.strip()],
+                       formats=formats, resume=args.resume)
+    return 0 if res.validated else 1
