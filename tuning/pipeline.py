@@ -166,7 +166,8 @@ def pipeline_markdown(result: PipelineResult, ident, tune_res, figures, truth=No
         value = getattr(ident.params, name)
         row = f"| {name} | {value:.6g} | {se[name]:.3g} |"
         if truth:
-            row += f" {truth[name]:.6g} | {_pct(value, truth[name])} |"
+            err = 100.0 * (value / truth[name] - 1.0) if truth[name] else float("nan")
+            row += f" {truth[name]:.6g} | {err:+.2f} % |"
         lines.append(row)
     for w in getattr(ident, "warnings", []) or []:
         lines.append(f"\n> warning: {w}")
