@@ -184,7 +184,7 @@ def _per_log_metrics(logs, segs, pred):
 def identify(paths: Sequence | str | Path, *, init=None, fix=None, validate=None,
              columns: dict | None = None, fit_offset: bool = False, fit_valve: bool = False,
              fit_leakage: bool = False, per_direction: bool = True, dynamic: bool = True,
-             segment_s: float = 0.25, max_iter: int = 40,
+             segment_s: float = 0.25, max_iter: int = 40, max_rel_std: float = unc.MAX_REL_STD,
              progress: Callable | None = None, config: PlantConfig = PlantConfig(),
              load_options: LoadOptions = LoadOptions(),
              window_options: WindowOptions = WindowOptions()) -> IdentificationResult:
@@ -203,6 +203,8 @@ def identify(paths: Sequence | str | Path, *, init=None, fix=None, validate=None
       per_direction: also report one flow gain per direction from the static stage.
       dynamic: run the dynamic stage (False: static estimates only).
       segment_s: multiple-shooting segment length, s.
+      max_rel_std: a parameter whose relative standard error would exceed this is reported
+        as not identifiable and held at its starting value (default 0.15).
       progress: ``progress(iteration, cost, damping)`` after each dynamic-stage iteration.
     Raises InputError on bad input (before anything is computed).
     """
@@ -249,7 +251,7 @@ def identify(paths: Sequence | str | Path, *, init=None, fix=None, validate=None
         intervals[k] = (v - unc.Z95 * s, v + unc.Z95 * s)
     dyn_rec = {"status": "skipped"}
     L = max(20, int(round(segment_s / Ts)))
-    prefix = max(1, int(round(0.15 / Ts)))
+    prefix = max(1, int(round(0.3 / Ts)))
     segs = make_segments(logs, contexts, length=L, prefix=prefix)
     sigma = np.maximum(noise_std(logs), NOISE_FLOOR)
     fit["noise_std"] = {"x_m": sigma[0], "p1_Pa": sigma[1], "p2_Pa": sigma[2]}
@@ -259,7 +261,8 @@ def identify(paths: Sequence | str | Path, *, init=None, fix=None, validate=None
         prob = dfit.FitProblem(names, static_params, dfit.initial_values(names, static_params),
                                segs, sigma, Ts, config)
         solver = dfit.Solver(prob)
-        dyn_rec, theta, deltas, extra_warn, result = _dynamic_stage(solver, prob, max_iter, progress)
+        dyn_rec, theta, deltas, extra_warn, result = _dynamic_stage(solver, prob, max_iter, progress,
+                                                                      max_rel_std)
         warnings += extra_warn
         if result is not None:
             params, std_errors, intervals, correlation = result
@@ -284,6 +287,14 @@ def identify(paths: Sequence | str | Path, *, init=None, fix=None, validate=None
     fit["rms"] = rms
     diag["stitched"] = stitched
 
+    payloads = sorted({float(c["payload_kg"]) for c in contexts})
+    if len(payloads) == 1:
+        # The parameters were identified at this payload; the simulator reads it from the file.
+        params = params._replace(payload_kg=payloads[0])
+    else:
+        warnings.append(f"the logs were run at different payloads {payloads} kg; params.json keeps "
+                        f"payload_kg = {base.payload_kg:g} from the initial parameters")
+    fit["payload_kg"] = payloads
     params = _physical(params, static_params, warnings)
     if val_logs:
         fit["validation"], diag["validation"] = _validate(val_logs, params, base, config, L, prefix, sigma, Ts)
@@ -306,7 +317,16 @@ def identify(paths: Sequence | str | Path, *, init=None, fix=None, validate=None
         logs=logs, windows=windows, provenance=provenance, diagnostics=diag)
 
 
-def _dynamic_stage(solver: dfit.Solver, prob: dfit.FitProblem, max_iter, progress):
+_HINTS = {
+    "beta_e": " (beta_e shows only in pressure transients: the logs need accelerations, "
+              "decelerations or a varying valve command)",
+    "vs": " (the Stribeck velocity needs runs at speeds near it, or through zero velocity)",
+    "Fs": " (the static friction needs runs at speeds near the Stribeck velocity)",
+}
+
+
+def _dynamic_stage(solver: dfit.Solver, prob: dfit.FitProblem, max_iter, progress,
+                   max_rel_std=unc.MAX_REL_STD):
     """Identifiability check, LM fit, uncertainty. Returns (record, theta, deltas, warnings,
     (params, std_errors, intervals, correlation) or None when the stage failed)."""
     names = prob.names
@@ -326,41 +346,67 @@ def _dynamic_stage(solver: dfit.Solver, prob: dfit.FitProblem, max_iter, progres
     blk = solver.blocks(theta0, deltas0)
     info0 = dfit.reduced_information(blk, np.ones(len(names), bool))
     free, dropped = unc.select_identifiable(info0, np.ones(len(names), bool), prob.kinds,
-                                            prob.p_init, names)
+                                            prob.p_init, names, max_rel_std)
     for n, rel in dropped.items():
         warnings.append(f"{n} cannot be identified from these logs (its standard error would be "
                         f"{rel:.0%} of its value); held at {getattr(prob.base, n):.6g}"
-                        + (" (the logs need acceleration/deceleration transients for it)"
-                           if n == "beta_e" else ""))
+                        + _HINTS.get(n, ""))
     rec["not_identified"] = dropped
     if not np.any(free):
         rec.update(status="failed", stage="identifiability", reason="no parameter is identifiable")
         return rec, theta0, deltas0, warnings, None
-    lm = dfit.levenberg_marquardt(solver, theta0, free, max_iter=max_iter, progress=progress)
-    rec.update(iterations=lm.iterations, converged=lm.converged, cost_initial=cost0,
+    # Fit; if a parameter turns out unidentifiable at the optimum (the fit can walk into a
+    # flat region, e.g. vs -> 0 switches the Stribeck term off), hold it at its starting
+    # value and refit the rest. At most a few passes: each one frees nothing new.
+    theta, deltas = theta0, deltas0
+    rec["passes"] = 0
+    total_iter = 0
+    for _ in range(3):
+        lm = dfit.levenberg_marquardt(solver, theta, free, max_iter=max_iter, progress=progress)
+        rec["passes"] += 1
+        total_iter += lm.iterations
+        if lm.failure:
+            msg = f"dynamic stage failed ({lm.failure}); kept the static estimates (flagged)"
+            warnings.append(msg)
+            rec.update(status="failed", stage="Levenberg-Marquardt", reason=msg)
+            return rec, theta0, deltas0, warnings, None
+        values = dfit.physical_values(lm.theta, prob)
+        if not all(math.isfinite(v) for v in values.values()):
+            msg = "dynamic stage diverged (non-finite estimate); kept the static estimates (flagged)"
+            warnings.append(msg)
+            rec.update(status="failed", stage="estimates", reason=msg)
+            return rec, theta0, deltas0, warnings, None
+        blk = solver.blocks(lm.theta, lm.deltas)
+        info = dfit.reduced_information(blk, free)
+        n_obs = int(prob.segs.mask.sum()) * 3
+        s2 = lm.cost / max(1, n_obs - int(free.sum()) - 4 * S)
+        rel = unc.relative_std(info, free, prob.kinds, np.array([values[n] for n in names]), s2)
+        bad = free & ~(rel <= max_rel_std)
+        theta, deltas = lm.theta, lm.deltas
+        if not np.any(bad):
+            break
+        for i in np.nonzero(bad)[0]:
+            dropped[names[i]] = float(rel[i])
+            warnings.append(f"{names[i]} cannot be identified from these logs (at the fit's optimum "
+                            f"its standard error is {rel[i]:.3g} x its value); held at "
+                            f"{getattr(prob.base, names[i]):.6g} and the rest refitted"
+                            + _HINTS.get(names[i], ""))
+        free = free & ~bad
+        theta = np.where(bad, 0.0, theta)
+        if not np.any(free):
+            rec.update(status="failed", stage="identifiability", reason="no parameter is identifiable")
+            return rec, theta0, deltas0, warnings, None
+    rec.update(iterations=total_iter, converged=lm.converged, cost_initial=cost0,
                cost=lm.cost, history=[[i, c, l] for i, c, l in lm.history])
-    if lm.failure:
-        msg = f"dynamic stage failed ({lm.failure}); kept the static estimates (flagged)"
-        warnings.append(msg)
-        rec.update(status="failed", stage="Levenberg-Marquardt", reason=msg)
-        return rec, theta0, deltas0, warnings, None
-    values = dfit.physical_values(lm.theta, prob)
-    if not all(math.isfinite(v) for v in values.values()):
-        msg = "dynamic stage diverged (non-finite estimate); kept the static estimates (flagged)"
-        warnings.append(msg)
-        rec.update(status="failed", stage="estimates", reason=msg)
-        return rec, theta0, deltas0, warnings, None
     if not lm.converged:
         warnings.append(f"dynamic stage stopped at the iteration limit ({max_iter}) before "
                         "converging; estimates may not be final")
-    blk = solver.blocks(lm.theta, lm.deltas)
-    info = dfit.reduced_information(blk, free)
-    n_obs = int(prob.segs.mask.sum()) * 3
     u = unc.gauss_newton(info, free, dfit.physical_jacobian(lm.theta, prob),
                          np.array([values[n] for n in names]), names, lm.cost, n_obs, 4 * S)
     warnings += u.warnings()
     rec.update(status="ok", residual_variance=u.s2, dof=u.dof, n_observations=n_obs,
-               n_segments=S, segment_samples=int(prob.segs.u.shape[1]))
+               n_segments=S, segment_samples=int(prob.segs.u.shape[1]), free=list(u.names),
+               not_identified=dropped)
     fitted = {n: values[n] for n, f in zip(names, free) if f}
     params = prob.base._replace(**fitted)
     std = {n: float(s) for n, s in zip(u.names, u.std_errors)}

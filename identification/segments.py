@@ -4,7 +4,9 @@ Each segment restarts the simulation from a measured state: position and velocit
 local straight-line fit of the measured position, pressures from a short local mean. The
 valve spool state is not measured; it is rebuilt by running the valve dynamics alone over a
 ``prefix`` of logged commands before the segment (exact: the spool does not depend on the
-rest of the plant), so segments start no earlier than ``prefix`` samples into a log.
+rest of the plant), so segments start no earlier than ``prefix`` samples into a log. The
+warm-up starts at rest on the first prefix command; that guess is forgotten as
+exp(-2 pi f_v T_prefix): 7e-9 of the command's swing for 0.3 s at 10 Hz.
 All segments of all logs are stacked into arrays of one shape, so one vmapped function
 simulates them all; a short last segment is padded and masked.
 """
@@ -44,7 +46,7 @@ def measured_state(log: Log, k: int, half: int = 20, p_half: int = 2):
     return np.array([x0, v0, log.p1[pa:pb].mean(), log.p2[pa:pb].mean()])
 
 
-def make_segments(logs, contexts, length: int = 250, prefix: int = 150,
+def make_segments(logs, contexts, length: int = 250, prefix: int = 300,
                   min_length: int = 50) -> Segments:
     """Non-overlapping segments of ``length`` samples covering each log after ``prefix``."""
     rows = {k: [] for k in Segments._fields}

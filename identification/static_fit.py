@@ -64,10 +64,10 @@ def _inertial_force(x, v, params: PlantParams):
     """((J0 + J1) q' q'' v^2, the effective mass (J0 + J1) q'^2) at positions ``x``.
 
     q' and q'' come from autodiff of the geometry on a fixed grid over the stroke (one
-    compilation for every window) and are interpolated; they are smooth, so 2001 points give
+    compilation for every window) and are interpolated; they are smooth, so 10001 points give
     errors far below the force resolution.
     """
-    grid = np.linspace(-0.01, params.stroke + 0.01, 2001)
+    grid = np.linspace(-0.01, params.stroke + 0.01, 10001)
     dq, d2q = (np.asarray(a) for a in _kinematics_grid(jnp.asarray(grid), params))
     dq_x, d2q_x = np.interp(x, grid, dq), np.interp(x, grid, d2q)
     J = params.J0 + params.J1

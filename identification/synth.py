@@ -1,7 +1,7 @@
 """Synthetic constant-velocity test logs from a known truth plant (``hydroarc synth-logs``).
 
 Each run is what a user would log on the real arm: the closed loop (the core's controller,
-PID+FF by default, on the truth plant with the 10 Hz valve) tracks a trapezoidal-velocity
+ARC1 by default, on the truth plant with the 10 Hz valve) tracks a trapezoidal-velocity
 move, accelerating, holding a constant speed and decelerating, at 1 kHz; the logged x, p1, p2
 are the noisy measurements the controller itself saw (spec 1.5 noise), ``u`` the command it
 sent. One vmapped rollout simulates every run (one compile).
@@ -10,6 +10,7 @@ sent. One vmapped rollout simulates every run (one compile).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 
 import jax
@@ -71,7 +72,15 @@ def plan_runs(speeds=DEFAULT_SPEEDS, stroke=0.279, hold_s=1.5, accel=1.5, rest_s
     return runs
 
 
-def simulate_runs(truth: PlantParams, runs, seed: int = 0, controller: str = "pid",
+@partial(jax.jit, static_argnames=("config",))
+def _run_all(ctrl, truth, s0, x_refs, noise, sensor_params, config):
+    """Every run at once: the closed-loop rollout vmapped over (start, reference, noise).
+    Module level, with the plant as an argument, so another truth reuses the compilation."""
+    one = lambda s, xr, nz: rollout(ctrl, truth, s, xr, nz, sensor_params, config, record=True)
+    return jax.vmap(one)(s0, x_refs, noise)
+
+
+def simulate_runs(truth: PlantParams, runs, seed: int = 0, controller: str = "arc1",
                   gains=None, sensor_params: SensorParams = SensorParams(),
                   config: PlantConfig = PlantConfig(), Ts: float = 1e-3,
                   model: PlantParams | None = None) -> list[Log]:
@@ -90,12 +99,7 @@ def simulate_runs(truth: PlantParams, runs, seed: int = 0, controller: str = "pi
     key = jax.random.PRNGKey(seed)
     noise = jax.vmap(lambda i: sensors.make_noise(jax.random.fold_in(key, i), n))(jnp.arange(len(runs)))
 
-    @jax.jit
-    def run_all(s0, x_refs, noise):
-        one = lambda s, xr, nz: rollout(ctrl, truth, s, xr, nz, sensor_params, config, record=True)
-        return jax.vmap(one)(s0, x_refs, noise)
-
-    series, metrics = run_all(s0, jnp.asarray(x_refs), noise)
+    series, metrics = _run_all(ctrl, truth, s0, jnp.asarray(x_refs), noise, sensor_params, config)
     series, noise = np.asarray(series), np.asarray(noise)
     col = {c: i for i, c in enumerate(RECORD_COLUMNS)}
     sp = sensor_params
@@ -121,7 +125,7 @@ def simulate_runs(truth: PlantParams, runs, seed: int = 0, controller: str = "pi
 
 
 def synth_logs(out_dir=None, seed: int = 0, truth: PlantParams | None = None,
-               speeds=DEFAULT_SPEEDS, controller: str = "pid", noise: bool = True,
+               speeds=DEFAULT_SPEEDS, controller: str = "arc1", noise: bool = True,
                hold_s: float = 1.5, accel: float = 1.5) -> list[Log]:
     """Generate the synthetic constant-velocity test set (``hydroarc synth-logs``).
 

@@ -19,8 +19,10 @@ import numpy as np
 #: Two-sided 95 % normal quantile (the dof are in the tens of thousands).
 Z95 = 1.959963984540054
 #: A parameter whose relative standard error (log-parametrised ones) would exceed this is
-#: not identifiable from the data; it is held at its initial value instead of being fitted.
-MAX_REL_STD = 0.3
+#: not identifiable from the data; it is held at its initial value instead of being fitted
+#: (an estimate +-30 % at 95 % is no estimate, and the linearised error is itself unreliable
+#: that far from linear: a weakly determined beta_e lands several of its standard errors off).
+MAX_REL_STD = 0.15
 #: Above this relative standard error an estimate is reported but flagged as poorly determined.
 WARN_REL_STD = 0.05
 #: Pairs more correlated than this are reported (the data determine a combination of them).
