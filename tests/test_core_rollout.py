@@ -22,42 +22,33 @@ def _short_fast_p2p(n=600):
 
 
 def test_grad_of_rms_error_matches_central_differences():
-    """d RMS / d (kp, k2s, k3s, Gamma_1, Gamma_2) on the full truth plant (valve, friction,
-    noise with fixed seeds), 0.6 s of fast-p2p: finite and within 5 % of central FD."""
+    """d RMS / d (kp, k2s, k3s, Gamma_1, Gamma_2, beta_e, kq1) on the full truth plant (valve,
+    friction, noise with fixed seeds), 0.6 s of fast-p2p: finite and within 5 % of central
+    finite differences (one compiled gradient serves gains and plant parameters)."""
     p, x_ref, noise, s0 = _short_fast_p2p()
     base = ArcGains().as_arrays()
 
-    def rms(z):  # z = log of the tuned gains
-        kp, k2s, k3s, g1, g2 = jnp.exp(z)
+    def rms(z):  # z = log of the gains, then log of the truth's beta_e and kq1
+        kp, k2s, k3s, g1, g2, beta_e, kq1 = jnp.exp(z)
         g = base._replace(kp=kp, k2s=k2s, k3s=k3s, gamma=base.gamma.at[0].set(g1).at[1].set(g2))
         ctrl = make_controller("arc1", g, p)
-        return rollout(ctrl, p._replace(payload_kg=20.0), s0, x_ref, noise, SensorParams(),
-                       PlantConfig(), record=False)[1].rms_error
+        truth = p._replace(payload_kg=20.0, beta_e=beta_e, kq1=kq1)
+        return rollout(ctrl, truth, s0, x_ref, noise, SensorParams(), PlantConfig(),
+                       record=False)[1].rms_error
 
-    z0 = jnp.log(jnp.array([19.0, 19.0, 19.0, 0.01, 0.15]))
+    z0 = jnp.log(jnp.array([19.0, 19.0, 19.0, 0.01, 0.15, p.beta_e, p.kq1]))
     f = jax.jit(rms)
     grad = np.asarray(jax.jit(jax.grad(rms))(z0))
     assert np.all(np.isfinite(grad))
+    assert grad[5] != 0.0 and grad[6] != 0.0  # the plant parameters do reach the loss
     h = 1e-4
-    fd = np.array([(f(z0.at[i].add(h)) - f(z0.at[i].add(-h))) / (2 * h) for i in range(5)])
+    fd = np.array([(f(z0.at[i].add(h)) - f(z0.at[i].add(-h))) / (2 * h) for i in range(7)])
     scale = np.max(np.abs(fd))
     assert scale > 0
-    for i in range(5):
+    for i in range(7):
         # relative 5 % where a component matters; components far below the largest one are
         # compared on the scale of the largest.
         assert abs(grad[i] - fd[i]) <= 0.05 * max(abs(fd[i]), 1e-2 * scale), (i, grad, fd)
-
-
-def test_grad_wrt_plant_parameters_is_finite():
-    p, x_ref, noise, s0 = _short_fast_p2p(300)
-    ctrl = make_controller("arc1", ArcGains().as_arrays(), p)
-
-    def loss(beta_e, kq1):
-        truth = p._replace(beta_e=beta_e, kq1=kq1)
-        return rollout(ctrl, truth, s0, x_ref, noise, record=False)[1].rms_error
-
-    g = jax.grad(loss, argnums=(0, 1))(p.beta_e, p.kq1)
-    assert all(np.isfinite(float(v)) and float(v) != 0.0 for v in g)
 
 
 def test_divergence_is_flagged_with_its_step_and_metrics_stay_finite():
