@@ -1,0 +1,35 @@
+"""The whole job in one command (identify -> tune -> validate -> export -> report)."""
+
+import json
+import tomllib
+
+import pytest
+
+from hydroarc_jax.cli import main
+
+
+def test_pipeline_bad_input_exits_2_and_writes_nothing(tmp_path, capsys):
+    out = tmp_path / "p"
+    assert main(["pipeline", "--formats", "json,yaml", "--out", str(out)]) == 2
+    assert "yaml" in capsys.readouterr().err and not out.exists()
+    assert main(["pipeline", "--iterations", "0", "--out", str(out)]) == 2
+    assert not out.exists()
+
+
+@pytest.mark.slow
+def test_pipeline_end_to_end_on_bundled_logs(tmp_path):
+    out = tmp_path / "p"
+    rc = main(["pipeline", "--iterations", "2", "--horizon-s", "0.6", "--payloads-kg", "0,45",
+               "--experiments", "fast-p2p", "--formats", "json,toml", "--out", str(out)])
+    report = (out / "report.md").read_text()
+    params = json.loads((out / "identify" / "params.json").read_text())
+    assert "kq1" in params["params"] and "std_errors" in params
+    gains = json.loads((out / "tune" / "gains.json").read_text())
+    assert gains["validated"] is (rc == 0)
+    if rc == 0:
+        exported = json.loads((out / "export" / "gains.json").read_text())
+        assert exported  # parses
+        tomllib.loads((out / "export" / "gains.toml").read_text())
+    else:
+        assert not (out / "export").exists()
+    assert "## 4. Tuned against initial gains" in report and "truth (synthetic logs)" in report
