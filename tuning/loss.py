@@ -18,6 +18,8 @@ Per scenario s (errors x - x1d on the true position, in mm; u in V)::
         + w_sat * saturation_fraction                            share of samples at +-u_max
         + w_pressure * [relu(p_floor - p_min) + relu(p_max - Ps)] / 1 MPa
         + w_diverged * diverged
+        + w_ref * rms_e_ref / 1 mm                                 error against the raw xLd
+                                                                   (default 0; see --tune-wf)
 
 and the batch loss is an objective over the l_s: ``mean``, ``worst`` (max) or ``cvar:a``
 (the mean of the worst ceil(a N) scenarios, a risk-averse compromise).
@@ -69,6 +71,7 @@ class LossWeights(NamedTuple):
     saturation: float = 2.0  # per unit share of samples at the valve limit
     pressure: float = 1.0  # per MPa below the floor or above supply
     diverged: float = 10.0  # per diverged scenario
+    ref_rms: float = 0.0  # per mm RMS error against the unfiltered xLd (set it when tuning wf)
     p_floor: float = 1.0e5  # Pa: pressures below this count as cavitation risk
 
 
@@ -166,7 +169,8 @@ def per_scenario_loss(m: Metrics, supply_pa, w: LossWeights = LossWeights()):
     pressure = (relu(w.p_floor - p_min) + relu(p_max - supply_pa)) / 1e6
     return (w.rms * m.rms_error * 1e3 + w.max * m.max_error * 1e3
             + w.chatter * m.du_rms + w.saturation * m.saturation_fraction
-            + w.pressure * pressure + w.diverged * m.diverged.astype(float))
+            + w.pressure * pressure + w.diverged * m.diverged.astype(float)
+            + w.ref_rms * m.rms_error_ref * 1e3)
 
 
 def parse_objective(text: str):

@@ -30,7 +30,9 @@ def tuning_figure_png(result) -> bytes:
         ax1.plot(skipped, [h[list(it).index(s)]["best_loss"] for s in skipped], "rx",
                  label="skipped (non-finite gradient)")
     ax1.set_ylabel("batch loss")
-    ax1.set_yscale("log")
+    finite = [r["loss"] for r in h if np.isfinite(r["loss"])]
+    if finite and min(finite) > 0 and max(finite) / min(finite) > 10:
+        ax1.set_yscale("log")
     ax1.grid(True, which="both", alpha=0.3)
     ax1.legend()
     ax1.set_title(f"hydroarc tune: {result.controller}, validated={result.validated}")

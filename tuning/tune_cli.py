@@ -159,7 +159,13 @@ def run(args) -> int:
         io.load_params(args.params)  # raises InputError naming the file and field
     if args.init is not None:
         io.load_gains(args.init, controller)
-    weights = LossWeights(chatter=args.chatter_weight)
+    if not (math.isfinite(args.ref_weight) and args.ref_weight >= 0):
+        raise InputError(f"must be >= 0, got {args.ref_weight}", field="--ref-weight")
+    if "wf" in tuned and args.ref_weight == 0:
+        print("hydroarc tune: warning: tuning wf with --ref-weight 0 lets the tuner slow the "
+              "reference filter, which lowers the error against x1d but not against xLd",
+              file=sys.stderr)
+    weights = LossWeights(chatter=args.chatter_weight, ref_rms=args.ref_weight)
 
     try:
         result = tune(controller=controller, params=args.params, init_gains=args.init,
@@ -191,7 +197,9 @@ def run(args) -> int:
                   f"{v.tuned[e]['mean_max_error_m'] * 1e3:.3f} mm "
                   f"({v.change[e]['mean_max_error_m'] * 100:+.1f} %), RMS "
                   f"{v.initial[e]['mean_rms_error_m'] * 1e3:.3f} -> "
-                  f"{v.tuned[e]['mean_rms_error_m'] * 1e3:.3f} mm")
+                  f"{v.tuned[e]['mean_rms_error_m'] * 1e3:.3f} mm; max vs unfiltered xLd "
+                  f"{v.initial[e]['mean_max_error_ref_m'] * 1e3:.3f} -> "
+                  f"{v.tuned[e]['mean_max_error_ref_m'] * 1e3:.3f} mm")
         for r in v.reasons:
             print(f"  not validated: {r}")
     print("wrote " + ", ".join(str(p) for p in paths.values()))
@@ -230,6 +238,9 @@ def register(sub) -> None:
     p.add_argument("--bounds", metavar="NAME=LO:HI,...", help="bounds of tuned gains")
     p.add_argument("--chatter-weight", type=float, default=LossWeights().chatter,
                    help="weight of the chatter term per V RMS increment (default %(default)s)")
+    p.add_argument("--ref-weight", type=float, default=0.0,
+                   help="weight per mm RMS error against the unfiltered reference xLd "
+                   "(default %(default)s; give one when tuning wf)")
     p.add_argument("--heldout-payloads-kg", default=",".join(f"{p:g}" for p in HELDOUT_PAYLOADS_KG),
                    help="validation payloads (default %(default)s)")
     p.add_argument("--heldout-seeds", type=int, default=2,

@@ -65,6 +65,9 @@ def evaluate(controller: str, gains, params: PlantParams, experiments: Sequence[
             "mean_max_error_m": float(np.mean(m.max_error)),
             "worst_max_error_m": float(np.max(m.max_error)),
             "mean_rms_error_m": float(np.mean(m.rms_error)),
+            # against the unfiltered xLd: shows what a slower reference filter (wf) costs
+            "mean_max_error_ref_m": float(np.mean(m.max_error_ref)),
+            "mean_rms_error_ref_m": float(np.mean(m.rms_error_ref)),
             "mean_du_rms_V": float(np.mean(m.du_rms)),
             "max_saturation_fraction": float(np.max(m.saturation_fraction)),
             "diverged": int(np.sum(np.asarray(m.diverged))),
@@ -120,7 +123,8 @@ def validate(controller: str, tuned_gains, initial_gains, params: PlantParams | 
         reasons.append(f"held-out loss is worse with the tuned gains ({loss_t:.4g} > "
                        f"initial {loss_i:.4g})")
     change = {e: {k: _rel(tuned[e][k], initial[e][k])
-                  for k in ("mean_max_error_m", "mean_rms_error_m", "mean_du_rms_V", "loss")}
+                  for k in ("mean_max_error_m", "mean_rms_error_m", "mean_max_error_ref_m",
+                            "mean_du_rms_V", "loss")}
               for e in experiments}
     settings = {"experiments": list(experiments), "payloads_kg": [float(p) for p in payloads_kg],
                 "seeds": [int(s) for s in seeds],
