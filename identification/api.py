@@ -382,6 +382,25 @@ def _dynamic_stage(solver: dfit.Solver, prob: dfit.FitProblem, max_iter, progres
         s2 = lm.cost / max(1, n_obs - int(free.sum()) - 4 * S)
         rel = unc.relative_std(info, free, prob.kinds, np.array([values[n] for n in names]), s2)
         bad = free & ~(rel <= max_rel_std)
+        # The linearised error can be far off for a weakly determined parameter (a bulk
+        # modulus with no transients to act on drifts to where the data hardly feel it and
+        # looks determined there). For every log-parameter whose standard error is above the
+        # warning level, check the profile: hold it at half and at twice its estimate, refit
+        # everything else (initial states included); if the cost rises by less than the 95 %
+        # chi-square level on either side, the data do not pin it down to a factor of two.
+        for i in np.nonzero(free & ~bad)[0]:
+            if prob.kinds[i][0] != "log" or not rel[i] > unc.WARN_REL_STD:
+                continue
+            rises = []
+            for sgn in (1.0, -1.0):
+                th = lm.theta.copy()
+                th[i] += sgn * math.log(2.0)
+                prof = dfit.levenberg_marquardt(solver, th, free & (np.arange(len(free)) != i),
+                                                max_iter=15, initial_deltas=lm.deltas)
+                rises.append(prof.cost - lm.cost)
+            rec.setdefault("profile_checks", {})[names[i]] = rises
+            if min(rises) < unc.CHI2_95 * s2:
+                bad[i] = True
         theta, deltas = lm.theta, lm.deltas
         if not np.any(bad):
             break

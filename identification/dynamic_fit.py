@@ -300,10 +300,14 @@ class LMResult:
 
 
 def levenberg_marquardt(solver: Solver, theta0, free, max_iter: int = 40, ftol: float = 1e-2,
-                        progress: Callable | None = None) -> LMResult:
+                        progress: Callable | None = None, max_log_step: float = 0.5,
+                        initial_deltas=None) -> LMResult:
     """Minimise the sum of squared residuals. ``progress(it, cost, lam)`` after each
     iteration (the CLI's tqdm bar). A non-finite cost at the start is a failure (reported,
     not raised); a non-finite trial step is rejected like any step that does not descend.
+
+    A step that changes a log-parametrised value by more than ``max_log_step`` (a factor
+    e^0.5 = 1.65) is not tried; the damping grows instead.
 
     Stops when an iteration lowers the cost by less than ``ftol``: the residuals are in units
     of the noise, so the cost is a chi-square, and a change of 0.01 in it moves no estimate
@@ -311,7 +315,7 @@ def levenberg_marquardt(solver: Solver, theta0, free, max_iter: int = 40, ftol: 
     """
     S = solver.prob.segs.u.shape[0]
     theta = np.asarray(theta0, float)
-    deltas = np.zeros((S, 4))
+    deltas = np.zeros((S, 4)) if initial_deltas is None else np.asarray(initial_deltas, float)
     free = jnp.asarray(free)
     cost = solver.cost(theta, deltas)
     hist = [(0, cost, float("nan"))]
@@ -323,6 +327,7 @@ def levenberg_marquardt(solver: Solver, theta0, free, max_iter: int = 40, ftol: 
                         failure=f"the simulation from the static estimates is not finite in "
                         f"{bad.size} of {S} segments (first: segment {int(bad[0])})")
     lam, nu = 1e-3, 2.0
+    is_log = np.array([k == "log" for k, _ in solver.prob.kinds])
     converged = False
     it = 0
     for it in range(1, max_iter + 1):
@@ -331,8 +336,15 @@ def levenberg_marquardt(solver: Solver, theta0, free, max_iter: int = 40, ftol: 
             return LMResult(theta, deltas, cost, it, False, hist,
                             failure=f"non-finite Jacobian at iteration {it}")
         accepted = False
-        for _ in range(12):
+        for _ in range(30):
             dg, dl, pred = (np.asarray(a) for a in _lm_step(blk, lam, free))
+            if np.max(np.abs(dg[is_log]), initial=0.0) > max_log_step:
+                # Trust region on the log-parameters: a Gauss-Newton step far outside the
+                # linear range (vs x 100, say) can land in another basin where the friction
+                # terms trade places; more damping instead.
+                lam *= nu
+                nu *= 2.0
+                continue
             new_cost = solver.cost(theta + dg, deltas + dl)
             if np.isfinite(new_cost) and new_cost < cost:
                 rho = (cost - new_cost) / max(float(pred), 1e-300)

@@ -18,11 +18,13 @@ import numpy as np
 
 #: Two-sided 95 % normal quantile (the dof are in the tens of thousands).
 Z95 = 1.959963984540054
+#: 95 % quantile of chi-square with one degree of freedom (= Z95 ** 2).
+CHI2_95 = Z95**2
 #: A parameter whose relative standard error (log-parametrised ones) would exceed this is
 #: not identifiable from the data; it is held at its initial value instead of being fitted
-#: (an estimate +-30 % at 95 % is no estimate, and the linearised error is itself unreliable
+#: (an estimate +-20 % at 95 % is no estimate, and the linearised error is itself unreliable
 #: that far from linear: a weakly determined beta_e lands several of its standard errors off).
-MAX_REL_STD = 0.15
+MAX_REL_STD = 0.10
 #: Above this relative standard error an estimate is reported but flagged as poorly determined.
 WARN_REL_STD = 0.05
 #: Pairs more correlated than this are reported (the data determine a combination of them).
@@ -72,18 +74,26 @@ def relative_std(info, free, kinds, values, s2: float = 1.0) -> np.ndarray:
     return rel
 
 
+#: Which parameter to give up first when several are unresolved: the Stribeck pair is the
+#: hardest to excite, then the optional extras; flow gains and Coulomb friction last.
+DROP_ORDER = ("vs", "Fs", "valve_offset", "Cem1", "Cem2", "Ctm", "valve_hz", "beta_e", "b_v",
+              "Fc", "kq2", "kq1")
+
+
 def select_identifiable(info, free, kinds, values, names, max_rel: float = MAX_REL_STD):
-    """Drop, one at a time and worst first, the parameters whose standard error (from the
-    information at the starting point, unit noise) exceeds ``max_rel``: removing one often
-    rescues its partner (Fs and vs, for example). Returns (new free mask, dropped {name: rel})."""
+    """Drop, one at a time, the parameters whose standard error (from the information at the
+    starting point, unit noise) exceeds ``max_rel``; among several, the first in
+    :data:`DROP_ORDER`. Removing one often rescues its partner (vs and Fs, Fs and b_v).
+    Returns (new free mask, dropped {name: rel})."""
     free = np.asarray(free, bool).copy()
     dropped = {}
+    rank = {n: i for i, n in enumerate(DROP_ORDER)}
     while np.any(free):
         rel = relative_std(info, free, kinds, values)
-        rel = np.where(free, rel, 0.0)
-        i = int(np.argmax(rel))
-        if not rel[i] > max_rel:
+        over = [i for i in range(len(free)) if free[i] and not rel[i] <= max_rel]
+        if not over:
             break
+        i = min(over, key=lambda j: (rank.get(names[j], -1), -rel[j]))
         dropped[names[i]] = float(rel[i])
         free[i] = False
     return free, dropped
