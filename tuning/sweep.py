@@ -499,7 +499,8 @@ def sweep_grid(controller: str, grid: dict, fixed: dict | None = None,
                sensor_params: SensorParams = SensorParams(),
                config: PlantConfig = PlantConfig(), Ts: float = 1e-3,
                rank_by: str = DEFAULT_RANK_BY, allow_payload_outside: bool = False,
-               duration: float | None = None, progress: bool = False) -> SweepResult:
+               duration: float | None = None, progress: bool = False,
+               distributed: bool = False) -> SweepResult:
     """Evaluate the cartesian ``grid`` (name -> 1-D values) of gains.
 
     Args:
@@ -516,6 +517,8 @@ def sweep_grid(controller: str, grid: dict, fixed: dict | None = None,
       devices: the devices to shard each chunk over (default ``jax.local_devices()``).
       duration: run only the first ``duration`` seconds of each experiment (quick checks).
       progress: show a tqdm bar.
+      distributed: split the points across the processes of a ``jax.distributed`` run
+        (already initialised) and gather them: :mod:`tuning.distributed`.
 
     Also evaluates the paper's point (the bundled default gains, unchanged) on the same
     scenarios, as ``reference_metrics``.
@@ -555,8 +558,11 @@ def sweep_grid(controller: str, grid: dict, fixed: dict | None = None,
                    dynamic_ncols=True)
     t0 = time.perf_counter()
     try:
-        raw_all = evaluate_points(controller, full, base_gains=base,
-                                  progress=bar.update if bar is not None else None, **kw)
+        evaluate = evaluate_points
+        if distributed:
+            from .distributed import evaluate_points_distributed as evaluate
+        raw_all = evaluate(controller, full, base_gains=base,
+                           progress=bar.update if bar is not None else None, **kw)
         if not ref_in_batch:
             ref_raw = evaluate_points(controller, {n: np.array([v]) for n, v in
                                                    reference_values.items()},
@@ -576,6 +582,7 @@ def sweep_grid(controller: str, grid: dict, fixed: dict | None = None,
         "n_devices": batch_mesh(devices).devices.size,
         "devices": [str(d) for d in batch_mesh(devices).devices.flat],
         "chunk_size": int(chunk_size),
+        "n_processes": jax.process_count() if distributed else 1,
     }
     settings = {
         "Ts_s": Ts, "duration_s": duration, "sensor_params": dict(sensor_params._asdict()),

@@ -10,6 +10,7 @@ from hydroarc_jax import io
 from hydroarc_jax.controllers import CONTROLLER_NAMES
 from hydroarc_jax.experiments import EXPERIMENT_NAMES
 
+from . import distributed as dist
 from . import sweep as sw
 
 DESCRIPTION = f"""\
@@ -74,6 +75,7 @@ def register(sub):
                    help="simulate only the first SECONDS of each experiment (quick check)")
     p.add_argument("--no-plots", action="store_true", help="skip the heatmaps")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    dist.add_arguments(p)
     p.set_defaults(func=cmd_sweep)
 
 
@@ -114,6 +116,8 @@ def cmd_sweep(args) -> int:
     from .sweep_report import write_sweep_outputs
 
     grid, fixed, payloads, warnings, experiments, params, base, out = _parse(args)
+    if args.distributed:  # before any JAX computation
+        dist.initialize(dist.config_from_args(args))
     for w in warnings:
         print(f"hydroarc sweep: warning: {w}", file=sys.stderr)
     n = 1
@@ -126,7 +130,9 @@ def cmd_sweep(args) -> int:
                         experiments=experiments, params=params, base_gains=base,
                         seeds=range(args.seeds), chunk_size=args.chunk_size,
                         rank_by=args.rank_by, allow_payload_outside=args.allow_payload_outside,
-                        duration=args.duration, progress=True)
+                        duration=args.duration, progress=True, distributed=args.distributed)
+    if args.distributed and not dist.is_main_process():
+        return 0  # every process holds the gathered result; process 0 writes it
     paths = write_sweep_outputs(res, out, params_file=args.params, plots=not args.no_plots)
     b = res.best_index
     key = res.rank_by
