@@ -184,7 +184,7 @@ def _per_log_metrics(logs, segs, pred):
 def identify(paths: Sequence | str | Path, *, init=None, fix=None, validate=None,
              columns: dict | None = None, fit_offset: bool = False, fit_valve: bool = False,
              fit_leakage: bool = False, per_direction: bool = True, dynamic: bool = True,
-             segment_s: float = 0.25, max_iter: int = 40, max_rel_std: float = unc.MAX_REL_STD,
+             segment_s: float = 0.5, max_iter: int = 40, max_rel_std: float = unc.MAX_REL_STD,
              progress: Callable | None = None, config: PlantConfig = PlantConfig(),
              load_options: LoadOptions = LoadOptions(),
              window_options: WindowOptions = WindowOptions()) -> IdentificationResult:

@@ -145,8 +145,8 @@ def register(subparsers) -> None:
     q.add_argument("--fit-valve", action="store_true", help="also fit the valve bandwidth valve_hz")
     q.add_argument("--fit-leakage", action="store_true", help="also fit the leakages Ctm, Cem1, Cem2")
     q.add_argument("--static-only", action="store_true", help="skip the dynamic stage")
-    q.add_argument("--segment-s", type=float, default=0.25, metavar="S",
-                   help="multiple-shooting segment length in s (default 0.25)")
+    q.add_argument("--segment-s", type=float, default=0.5, metavar="S",
+                   help="multiple-shooting segment length in s (default 0.5)")
     q.add_argument("--max-iter", type=int, default=40, help="Levenberg-Marquardt iteration limit")
     q.add_argument("--quiet", action="store_true", help="no progress display")
     q.set_defaults(func=identify_main)
