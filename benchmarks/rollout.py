@@ -272,69 +272,87 @@ def _tuning_batch(experiments, horizon_s, n_payloads=4, n_seeds=32):
     return params, batch
 
 
+def _tuner_objective(params, names=None):
+    """The tuner's differentiated function: the batch loss of the gains exp(theta) for the
+    tuned names (``tuning.tune`` differentiates exactly this), and theta at the paper's gains."""
+    import jax.numpy as jnp
+
+    from hydroarc_jax.simulate import default_gains
+    from tuning.gain_space import DEFAULT_TUNED, gains_from_theta
+    from tuning.loss import batch_loss
+    from tuning.sweep import gain_value
+
+    base = default_gains("arc1").as_arrays()
+    names = tuple(names or DEFAULT_TUNED["arc1"])
+    theta0 = jnp.log(jnp.asarray([gain_value(base, n) for n in names]))
+
+    def loss(theta, batch, checkpoint=True):
+        return batch_loss("arc1", gains_from_theta(theta, base, names), params, batch,
+                          checkpoint=checkpoint)[0]
+
+    return loss, theta0, names
+
+
 def worker_gradient(a) -> dict:
     """Batch-256 tuning loss: compile times, forward and gradient times (1 device)."""
     jax = _setup(1)
-    from hydroarc_jax.simulate import default_gains
-    from tuning.loss import batch_loss
 
     params, batch = _tuning_batch(("fast-p2p", "sine"), a.horizon, n_seeds=a.grad_batch // 8)
-    gains = default_gains("arc1").as_arrays()
+    loss, theta0, names = _tuner_objective(params)
     n = int(batch.noise.shape[0])
     T = int(batch.noise.shape[1])
-
-    fwd = jax.jit(lambda g, b: batch_loss("arc1", g, params, b, checkpoint=True)[0])
-    vg = jax.jit(jax.value_and_grad(
-        lambda g, b: batch_loss("arc1", g, params, b, checkpoint=True)[0]))
+    fwd = jax.jit(loss)
+    vg = jax.jit(jax.value_and_grad(loss))
     t = time.perf_counter()
-    fwd_c = fwd.lower(gains, batch).compile()
+    fwd_c = fwd.lower(theta0, batch).compile()
     t_cf = time.perf_counter() - t
     t = time.perf_counter()
-    vg_c = vg.lower(gains, batch).compile()
+    vg_c = vg.lower(theta0, batch).compile()
     t_cg = time.perf_counter() - t
-    _timed(fwd_c, gains, batch)
-    _timed(vg_c, gains, batch)
+    _timed(fwd_c, theta0, batch)
+    _timed(vg_c, theta0, batch)
     tf, tg = [], []
     for _ in range(a.repeats):
-        tf.append(_timed(fwd_c, gains, batch)[0])
-        tg.append(_timed(vg_c, gains, batch)[0])
-    value, grad = vg_c(gains, batch)
-    finite = all(bool(jax.numpy.all(jax.numpy.isfinite(v)))
-                 for v in jax.tree_util.tree_leaves(grad))
+        tf.append(_timed(fwd_c, theta0, batch)[0])
+        tg.append(_timed(vg_c, theta0, batch)[0])
+    value, grad = vg_c(theta0, batch)
     return {"batch": n, "T": T, "horizon_s": a.horizon, "experiments": ["fast-p2p", "sine"],
-            "compile_forward_s": t_cf, "compile_gradient_s": t_cg, "forward_s": tf,
-            "gradient_s": tg, "ratio_best": min(tg) / min(tf), "loss": float(value),
-            "gradient_finite": finite, "checkpoint": True}
+            "tuned": list(names), "compile_forward_s": t_cf, "compile_gradient_s": t_cg,
+            "forward_s": tf, "gradient_s": tg, "ratio_best": min(tg) / min(tf),
+            "loss": float(value), "gradient": [float(g) for g in grad],
+            "gradient_finite": bool(jax.numpy.all(jax.numpy.isfinite(grad))),
+            "checkpoint": True}
 
 
 def worker_memory(a) -> dict:
     """Peak memory of the gradient through sine (16 s) at batch 256, in a fresh process."""
     rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     jax = _setup(1)
-    from hydroarc_jax.simulate import default_gains
-    from tuning.loss import batch_loss
 
     params, batch = _tuning_batch(("sine",), a.sine_duration, n_payloads=8,
                                   n_seeds=a.grad_batch // 8)
-    gains = default_gains("arc1").as_arrays()
+    loss, theta0, _ = _tuner_objective(params)
     out = {"batch": int(batch.noise.shape[0]), "T": int(batch.noise.shape[1])}
-    for ck in (False, True):
-        vg = jax.jit(jax.value_and_grad(
-            lambda g, b, ck=ck: batch_loss("arc1", g, params, b, checkpoint=ck)[0]))
-        ma = vg.lower(gains, batch).compile().memory_analysis()
-        key = "checkpoint" if ck else "no_checkpoint"
-        out[key] = {"xla_temp_bytes": int(ma.temp_size_in_bytes),
-                    "xla_argument_bytes": int(ma.argument_size_in_bytes),
-                    "xla_output_bytes": int(ma.output_size_in_bytes)}
+    # The checkpointed gradient (what the tuner runs) first, so that the process's peak RSS
+    # is its own; XLA's buffer analysis of both variants afterwards (compiled, not run).
+    vg = jax.jit(jax.value_and_grad(loss))
+    t = time.perf_counter()
+    compiled = vg.lower(theta0, batch).compile()
+    t_compile = time.perf_counter() - t
     rss_before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    vg = jax.jit(jax.value_and_grad(
-        lambda g, b: batch_loss("arc1", g, params, b, checkpoint=True)[0]))
-    t, (value, _) = _timed(vg, gains, batch)
+    t, (value, _) = _timed(compiled, theta0, batch)
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    out.update(run_s=t, loss=float(value), peak_rss_bytes=rss * 1024,
+    out.update(run_s=t, compile_s=t_compile, loss=float(value), peak_rss_bytes=rss * 1024,
                rss_at_start_bytes=rss0 * 1024, rss_before_run_bytes=rss_before * 1024,
-               note="peak_rss is the whole process (Python, JAX, XLA, batch inputs); the "
-                    "no_checkpoint variant is only compiled, not run")
+               note="peak_rss: the whole process (Python, JAX, XLA, the batch inputs) while "
+                    "compiling and running the checkpointed gradient")
+    for ck in (False, True):
+        vgk = jax.jit(jax.value_and_grad(lambda th, b, ck=ck: loss(th, b, checkpoint=ck)))
+        ma = vgk.lower(theta0, batch).compile().memory_analysis()
+        out["checkpoint" if ck else "no_checkpoint"] = {
+            "xla_temp_bytes": int(ma.temp_size_in_bytes),
+            "xla_argument_bytes": int(ma.argument_size_in_bytes),
+            "xla_output_bytes": int(ma.output_size_in_bytes)}
     return out
 
 

@@ -62,6 +62,22 @@ def _init_acc(s0):
     ].set(jnp.stack([s0[P1], s0[P1], s0[P2], s0[P2]]))
 
 
+#: Horizons above this many steps are checkpointed in chunks (see :func:`rollout`).
+TWO_LEVEL_CHECKPOINT_STEPS = 4096
+
+
+def _checkpoint_chunk(n: int) -> int:
+    """Chunk length for two-level checkpointing of an n-step scan: the divisor of n closest
+    to sqrt(n), or 1 (one level) for short horizons or when n has no divisor near sqrt(n)."""
+    if n <= TWO_LEVEL_CHECKPOINT_STEPS:
+        return 1
+    root = int(n**0.5)
+    for d in range(root, max(root // 4, 1), -1):
+        if n % d == 0:
+            return d
+    return 1
+
+
 def within_limits(state, params: PlantParams):
     """The rollout counts as diverged once the state leaves these physical limits."""
     ok = jnp.all(jnp.isfinite(state))
@@ -134,7 +150,20 @@ def rollout(controller, truth: PlantParams, state0, x_ref, noise,
         body = jax.checkpoint(body, prevent_cse=False)
     carry0 = (state0, sens0, ctrl0, _init_acc(state0), jnp.array(-1))
     steps = jnp.arange(n)
-    (_, _, _, acc, div_step), series = jax.lax.scan(body, carry0, (steps, refs, x_ref, noise))
+    inputs = (steps, refs, x_ref, noise)
+    chunk = _checkpoint_chunk(n) if checkpoint and not record else 1
+    if chunk > 1:
+        # Two-level checkpointing for long horizons: reverse mode keeps one carry per chunk
+        # of ``chunk`` steps plus one per step of the chunk being differentiated, instead of
+        # one per step (16 s at batch 256: about 1 GB less), for one more forward pass.
+        # Same operations in the same order, so the same numbers.
+        split = lambda a: a.reshape((n // chunk, chunk) + a.shape[1:])
+        run_chunk = jax.checkpoint(lambda c, xs: (jax.lax.scan(body, c, xs)[0], None),
+                                   prevent_cse=False)
+        (_, _, _, acc, div_step), series = jax.lax.scan(
+            run_chunk, carry0, jax.tree_util.tree_map(split, inputs))
+    else:
+        (_, _, _, acc, div_step), series = jax.lax.scan(body, carry0, inputs)
     metrics = Metrics(
         rms_error=safe_sqrt(acc[_SE2] / n, floor=1e-30),
         max_error=acc[_MAXE],
