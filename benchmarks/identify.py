@@ -3,7 +3,7 @@ repetitions, and the speedup of the jit/vmap dynamic fit over scipy least_square
 
     PYTHONPATH=. .venv/bin/python benchmarks/identify.py --time
     PYTHONPATH=. .venv/bin/python benchmarks/identify.py --coverage 20
-    PYTHONPATH=. .venv/bin/python benchmarks/identify.py --scipy --scipy-logs 2
+    PYTHONPATH=. .venv/bin/python benchmarks/identify.py --scipy --scipy-logs 1
 
 Results are printed and written to benchmarks/results/identify_*.json.
 """
@@ -133,7 +133,7 @@ def _np_rhs(p, xv_u):
     return f
 
 
-def bench_scipy(n_logs: int, rtol: float):
+def bench_scipy(n_logs: int, rtol: float, max_nfev: int = 30):
     from scipy.integrate import solve_ivp
     from scipy.optimize import least_squares
     from scipy.sparse import lil_matrix
@@ -145,11 +145,12 @@ def bench_scipy(n_logs: int, rtol: float):
 
     base = io.load_params()
     all_logs = load_logs([io.data_path("logs")])
-    logs = [lg for lg in all_logs if "v080" in lg.name or "v150" in lg.name][:n_logs]
+    order = ("ext_v080p00mmps", "ret_v080p00mmps", "ext_v150p00mmps", "ret_v150p00mmps")
+    logs = [lg for name in order for lg in all_logs if lg.name == name][:n_logs]
     ctx = [lg.context(base) for lg in logs]
     wins = [w for i, lg in enumerate(logs) for w in find_windows(lg, i)]
     st = static_stage(logs, wins, base, ctx)
-    segs = make_segments(logs, ctx, length=250, prefix=300)
+    segs = make_segments(logs, ctx, length=500, prefix=300)  # identify's default 0.5 s
     sigma = noise_std(logs)
     names = dfit.DEFAULT_FREE
     S, L = segs.u.shape
@@ -209,7 +210,7 @@ def bench_scipy(n_logs: int, rtol: float):
           f"{t_jac_jax:.3f} s)", flush=True)
     t0 = time.perf_counter()
     ls = least_squares(residuals, z0, jac_sparsity=sp, method="trf", x_scale="jac",
-                       ftol=1e-8, xtol=1e-8, max_nfev=60)
+                       ftol=1e-8, xtol=1e-8, max_nfev=max_nfev)
     t_scipy = time.perf_counter() - t0
     sc_vals = {n: p_init[i] * np.exp(ls.x[i]) for i, n in enumerate(names)}
     doc = {"n_logs": n_logs, "segments": S, "samples_per_segment": L, "rtol": rtol,
@@ -218,13 +219,18 @@ def bench_scipy(n_logs: int, rtol: float):
            "scipy": {"fit_s": t_scipy, "nfev": int(ls.nfev), "cost": float(2 * ls.cost),
                      "residual_s": t_res, "values": {k: float(v) for k, v in sc_vals.items()},
                      "cost_at_start": float(r0 @ r0)},
-           "speedup_fit": t_scipy / t_jax, "speedup_fit_incl_compile": t_scipy / (t_jax + t_compile)}
+           "speedup_fit": t_scipy / t_jax, "speedup_fit_incl_compile": t_scipy / (t_jax + t_compile),
+           # One Gauss-Newton linearisation: JAX's blocks against scipy's grouped finite
+           # differences (one residual per global parameter plus four for the initial states).
+           "speedup_jacobian": (G + 4 + 1) * t_res / t_jac_jax,
+           "scipy_converged": bool(ls.status > 0), "scipy_message": ls.message}
     print(f"  JAX LM: {t_jax:.2f} s ({lm.iterations} iterations, cost {lm.cost:.1f}; compile "
           f"{t_compile:.1f} s once)")
     print(f"  scipy least_squares + solve_ivp: {t_scipy:.1f} s ({ls.nfev} evaluations, cost "
           f"{2 * ls.cost:.1f})")
-    print(f"  speedup: {doc['speedup_fit']:.0f}x (fit), {doc['speedup_fit_incl_compile']:.1f}x "
-          "including the one-off compilation")
+    print(f"  speedup: {doc['speedup_fit']:.0f}x (fit; scipy {'converged' if ls.status > 0 else 'stopped at max_nfev'}), "
+          f"{doc['speedup_fit_incl_compile']:.1f}x including the one-off compilation, "
+          f"{doc['speedup_jacobian']:.0f}x per linearisation (Jacobian + residual)")
     for k in names:
         print(f"    {k:7s} JAX {jax_vals[k]:.6g}   scipy {sc_vals[k]:.6g}   "
               f"diff {(sc_vals[k] / jax_vals[k] - 1) * 100:+.3f}%")
@@ -238,7 +244,8 @@ def main(argv=None):
     ap.add_argument("--first-seed", type=int, default=1)
     ap.add_argument("--segment-s", type=float, default=None, help="segment length (default: identify's)")
     ap.add_argument("--scipy", action="store_true", help="speedup over least_squares + solve_ivp")
-    ap.add_argument("--scipy-logs", type=int, default=2, help="logs in the scipy comparison")
+    ap.add_argument("--scipy-logs", type=int, default=1, help="logs in the scipy comparison")
+    ap.add_argument("--max-nfev", type=int, default=30, help="scipy least_squares evaluation limit")
     ap.add_argument("--rtol", type=float, default=1e-6, help="solve_ivp rtol")
     a = ap.parse_args(argv)
     if not (a.time or a.coverage or a.scipy):
@@ -248,7 +255,7 @@ def main(argv=None):
     if a.coverage:
         bench_coverage(a.coverage, a.first_seed, a.segment_s)
     if a.scipy:
-        bench_scipy(a.scipy_logs, a.rtol)
+        bench_scipy(a.scipy_logs, a.rtol, a.max_nfev)
 
 
 if __name__ == "__main__":
