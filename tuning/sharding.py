@@ -16,27 +16,16 @@ positive gain), so it cannot produce a NaN or a slow, diverging rollout; its out
 
 from __future__ import annotations
 
-from typing import Callable, Sequence
+from typing import Callable
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
+from jax.sharding import Mesh, NamedSharding, PartitionSpec as P  # noqa: F401
 
-BATCH_AXIS = "batch"
-
-
-def batch_mesh(devices: Sequence | None = None) -> Mesh:
-    """A one-axis mesh named ``"batch"`` over ``devices``.
-
-    ``None`` means ``jax.local_devices()``: the devices this process can address. In a
-    multi-process (``jax.distributed``) run each process evaluates its own share of the
-    batch on its local devices, so that is the right default there too.
-    """
-    devices = list(jax.local_devices() if devices is None else devices)
-    if not devices:
-        raise ValueError("no devices to shard over")
-    return Mesh(np.array(devices), (BATCH_AXIS,))
+# One mesh convention for the whole package: the core's (a one-axis "batch" mesh over the
+# local devices, which is also each process's share in a jax.distributed run).
+from hydroarc_jax.parallel import BATCH_AXIS, batch_mesh  # noqa: E402
 
 
 def padded_size(n: int, multiple: int) -> int:
