@@ -46,8 +46,8 @@ def _say(log: Callable | None, text: str):
 
 
 def run_pipeline(logs: Sequence | str | Path | None = None, out_dir: str | Path = "out/pipeline",
-                 controller: str = "arc1", iterations: int = 30, horizon_s: float = 1.5,
-                 payloads_kg: Sequence[float] = (0.0, 15.0, 30.0, 45.0), seeds: int = 1,
+                 controller: str = "arc1", iterations: int = 40, horizon_s: float = 2.0,
+                 payloads_kg: Sequence[float] = (0.0, 15.0, 30.0, 45.0), seeds: int = 2,
                  experiments: Sequence[str] = ("fast-p2p", "sine"),
                  formats: Sequence[str] = ("json", "toml", "c-header"), resume: bool = False,
                  progress: bool = True, log: Callable | None = print,

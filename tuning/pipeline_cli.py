@@ -28,13 +28,13 @@ def register(sub):
     )
     p.add_argument("logs", nargs="*", help="CSV logs or folders (default: bundled data/logs)")
     p.add_argument("--controller", choices=("arc1", "arc2", "pid"), default="arc1")
-    p.add_argument("--iterations", type=int, default=30, help="tuning iterations (Adam)")
-    p.add_argument("--horizon-s", type=float, default=1.5,
+    p.add_argument("--iterations", type=int, default=40, help="tuning iterations (Adam)")
+    p.add_argument("--horizon-s", type=float, default=2.0,
                    help="tuning horizon: the first SECONDS of each experiment")
     p.add_argument("--payloads-kg", type=_csv_floats, default=(0.0, 15.0, 30.0, 45.0),
                    help="tuning payloads, comma-separated")
     p.add_argument("--experiments", default="fast-p2p,sine", help="tuning experiments")
-    p.add_argument("--seeds", type=int, default=1, help="noise seeds per scenario")
+    p.add_argument("--seeds", type=int, default=2, help="noise seeds per scenario")
     p.add_argument("--formats", default="json,toml,c-header",
                    help="export formats (json, toml, c-header, csv)")
     p.add_argument("--resume", action="store_true",
