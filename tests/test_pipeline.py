@@ -6,6 +6,7 @@ import tomllib
 import pytest
 
 from hydroarc_jax.cli import main
+from hydroarc_jax.io import data_path
 
 
 def test_pipeline_bad_input_exits_2_and_writes_nothing(tmp_path, capsys):
@@ -24,6 +25,10 @@ def test_pipeline_end_to_end_on_bundled_logs(tmp_path):
     report = (out / "report.md").read_text()
     params = json.loads((out / "identify" / "params.json").read_text())
     assert "kq1" in params["params"] and "std_errors" in params
+    truth = json.loads((data_path("logs") / "truth.json").read_text())["params"]
+    for name in ("kq1", "kq2"):  # the 1 % target, through the whole pipeline
+        assert abs(params["params"][name] / truth[name] - 1.0) < 0.01
+    assert abs(params["params"]["beta_e"] / truth["beta_e"] - 1.0) < 0.05
     gains = json.loads((out / "tune" / "gains.json").read_text())
     assert gains["validated"] is (rc == 0)
     if rc == 0:
