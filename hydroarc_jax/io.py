@@ -445,6 +445,133 @@ def resolve_params(params=None) -> tuple:
     return loaded, source, hashlib.sha256(path.read_bytes()).hexdigest()
 
 
+#: The identification verdicts a params.json written by ``hydroarc identify`` records.
+PARAMS_STATUSES = ("ok", "warning", "failed")
+
+
+class FailedParamsError(InputError):
+    """A parameter file whose identification verdict is ``failed`` was handed to a command
+    that builds on it (tune, pipeline) without ``force``. An :class:`InputError` (exit 2)."""
+
+    def __init__(self, message: str, path=None, reasons=()):
+        self.reasons = list(reasons)
+        super().__init__(message, path, "status")
+
+
+def _params_doc(params) -> tuple:
+    """(document or None, path or None) of "path, None (bundled) or PlantParams"."""
+    if isinstance(params, PlantParams):
+        return None, None
+    if isinstance(params, dict):
+        return params, None
+    path = Path(params) if params is not None else data_path(DEFAULT_PARAMS_FILE)
+    return _read_json(path), path
+
+
+def params_status(params=None) -> tuple:
+    """``(status, reasons)`` recorded in a parameter file (``hydroarc identify`` writes them:
+    ``"ok"``, ``"warning"`` or ``"failed"`` and one sentence per reason). ``(None, [])`` for a
+    file without a verdict (the bundled plant, a hand-written file) and for in-memory
+    ``PlantParams``. ``params``: a path, a loaded document (dict), ``PlantParams`` or None.
+    A ``status`` that is not one of :data:`PARAMS_STATUSES`, or ``reasons`` that are not a
+    list of strings, raise :class:`InputError` naming the file and the field."""
+    doc, path = _params_doc(params)
+    where = path if path is not None else "<params document>"
+    if doc is None or "status" not in doc:
+        return None, []
+    status = doc["status"]
+    if status not in PARAMS_STATUSES:
+        raise InputError(f"unknown identification verdict {_short(status)}; valid: "
+                         f"{', '.join(PARAMS_STATUSES)}", where, "status")
+    reasons = doc.get("reasons", [])
+    if not isinstance(reasons, list) or not all(isinstance(r, str) for r in reasons):
+        raise InputError("expected a list of strings (the verdict's reasons)", where, "reasons")
+    return status, list(reasons)
+
+
+def check_params_status(params=None, force: bool = False) -> list:
+    """Refuse a parameter file whose identification verdict is ``failed``.
+
+    The one check that ``hydroarc tune``, ``hydroarc pipeline`` (and ``simulate`` /
+    ``compare``, which only warn) run before they build on a ``params.json``:
+
+    * ``status: "failed"`` (identify's verdict: the model does not describe the logs, a unit
+      slip, nothing identifiable, an estimate at a plausibility bound, a failed stage) raises
+      :class:`FailedParamsError` (an :class:`InputError`: exit 2 in the CLI) naming the file
+      and the reasons recorded in it, unless ``force`` is true; then it is returned as a
+      warning.
+    * ``status: "warning"``: passes; the warning and its reasons are returned.
+    * ``"ok"``, no verdict (the bundled plant, a hand-written file), in-memory ``PlantParams``:
+      passes with nothing to say.
+
+    ``params``: a params.json path, its loaded document, ``PlantParams`` or None (bundled).
+    Returns the warning lines for the caller to show (empty when there is nothing to say).
+    """
+    status, reasons = params_status(params)
+    if status is None or status == "ok":
+        return []
+    path = (Path(params) if isinstance(params, (str, os.PathLike))
+            else data_path(DEFAULT_PARAMS_FILE) if params is None else None)
+    name = str(path) if path is not None else "the parameter document"
+    listed = "; ".join(reasons) if reasons else "no reasons recorded"
+    if status == "failed" and not force:
+        raise FailedParamsError(
+            f"the identification verdict recorded in this file is 'failed' ({listed}): these "
+            "parameters do not describe the logged plant; re-identify (see the identify "
+            "report), or pass --force (force=True) to use them anyway", path, reasons)
+    if status == "failed":
+        return [f"{name}: the identification verdict is 'failed' ({listed}); used anyway "
+                "because of --force"]
+    return [f"{name}: the identification verdict is 'warning' ({listed})"]
+
+
+#: What a parameter file's ``model`` block may set of :class:`~hydroarc_jax.plant.PlantConfig`.
+MODEL_VALVE_ORDERS = (0, 1, 2)
+MODEL_MAX_SUBSTEPS = 64
+
+
+def model_block(params=None) -> dict:
+    """The validated ``model`` block of a parameter file (``hydroarc identify`` writes the
+    structure it selected: ``valve_order`` 1 or 2, ``n_substeps``, ``delay_samples``);
+    ``{}`` when there is none (the bundled plant, in-memory ``PlantParams``). Raises
+    :class:`InputError` naming the file and the field for a value out of range."""
+    doc, path = _params_doc(params)
+    where = path if path is not None else "<params document>"
+    if doc is None or "model" not in doc:
+        return {}
+    model = doc["model"]
+    if not isinstance(model, dict):
+        raise InputError("expected an object (valve_order, n_substeps, delay_samples)", where,
+                         "model")
+    out = {}
+    checks = (("valve_order", MODEL_VALVE_ORDERS[0], MODEL_VALVE_ORDERS[-1]),
+              ("n_substeps", 1, MODEL_MAX_SUBSTEPS), ("delay_samples", 0, 1000))
+    for key, lo, hi in checks:
+        if key not in model or model[key] is None:
+            continue
+        v = model[key]
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or v != int(v) \
+                or not lo <= int(v) <= hi:
+            raise InputError(f"expected an integer in {lo}..{hi}, got {_short(v)}", where,
+                             f"model.{key}")
+        out[key] = int(v)
+    return out
+
+
+def plant_config_from_params(params=None, base=None):
+    """The :class:`~hydroarc_jax.plant.PlantConfig` a parameter file's ``model`` block asks
+    for (``valve_order``, ``n_substeps``; the rest from ``base``, default ``PlantConfig()``).
+    ``delay_samples`` is a property of the logger, not of the plant: it is not simulated."""
+    import dataclasses
+
+    from .plant import PlantConfig
+
+    base = base if base is not None else PlantConfig()
+    model = model_block(params)
+    return dataclasses.replace(base, **{k: model[k] for k in ("valve_order", "n_substeps")
+                                        if k in model})
+
+
 def resolve_gains(gains, controller: str) -> tuple:
     """``(gains, source)`` from a gains pytree, a gains.json path or None (the bundled
     default of ``controller``)."""

@@ -117,7 +117,11 @@ def simulate(controller: str = "arc1", experiment: str = "slow-p2p", payload_kg:
              duration: float | None = None, Ts: float = 1e-3) -> SimulationResult:
     """Run one experiment on the truth plant (``params`` with the payload) and return the
     summary, the time series and the metrics. ``params`` defaults to the bundled plant, the
-    gains to the bundled default of ``controller``."""
+    gains to the bundled default of ``controller``. ``config`` is the truth plant's structure
+    (valve order, RK4 sub-steps); for a params.json written by identify use
+    ``io.plant_config_from_params(path)`` (its ``model`` block: a second-order valve when the
+    identification selected one). The summary records ``valve_order``, ``n_substeps`` and
+    ``truth_plant`` (:func:`describe_setup`)."""
     params = params if params is not None else io.load_params()
     ctrl, s0, x_ref = build(controller, experiment, params, gains, Ts, duration)
     noise = sensors.make_noise(jax.random.PRNGKey(seed), x_ref.shape[0])
@@ -128,7 +132,10 @@ def simulate(controller: str = "arc1", experiment: str = "slow-p2p", payload_kg:
     series = np.asarray(series)
     cols = {name: series[:, i] for i, name in enumerate(RECORD_COLUMNS)}
     rec = summary_record(controller, experiment, payload_kg, m, seed=seed,
-                         duration_s=float(x_ref.shape[0] * Ts), Ts_s=float(Ts))
+                         duration_s=float(x_ref.shape[0] * Ts), Ts_s=float(Ts),
+                         valve_order=int(config.valve_order),
+                         n_substeps=int(config.n_substeps),
+                         truth_plant=describe_setup(truth, config, sensor_params, Ts))
     return SimulationResult(summary=rec, series=cols, metrics=m)
 
 

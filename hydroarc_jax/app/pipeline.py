@@ -49,6 +49,8 @@ class PipelineResult:
     comparison: list = field(default_factory=list)
     timings_s: dict = field(default_factory=dict)
     report: Path | None = None
+    #: why the pipeline stopped before tuning (a failed identification), else None
+    stopped: str | None = None
 
 
 def _say(log: Callable | None, text: str):
@@ -65,7 +67,8 @@ def run_pipeline(logs: Sequence | str | Path | None = None, out_dir: str | Path 
                  report_cases=REPORT_CASES, *, method: str | None = None,
                  scenarios: ScenarioConfig = DEMO_SCENARIOS,
                  optimiser: OptimiserConfig = DEMO_OPTIMISER,
-                 validation: ValidationConfig = ValidationConfig()) -> PipelineResult:
+                 validation: ValidationConfig = ValidationConfig(),
+                 force: bool = False) -> PipelineResult:
     """Run identification, tuning, validation (the acceptance gate), export and the final
     comparison.
 
@@ -78,6 +81,10 @@ def run_pipeline(logs: Sequence | str | Path | None = None, out_dir: str | Path 
         override those fields when given.
       formats: export formats (validated gains only).
       resume: continue an interrupted tuning from its checkpoint in ``OUT/tune``.
+      force: tune even when the identification verdict is ``failed`` (a warning then).
+        Without it a failed identification stops the pipeline after the identify stage:
+        ``OUT/identify`` and ``OUT/report.md`` say why, ``validated`` is False, ``stopped``
+        holds the reason, ``gains_file`` is None (``hydroarc pipeline`` exits 1).
     Returns a :class:`PipelineResult`; the summary is ``OUT/report.md``.
     """
     scen_kw = {k: v for k, v in (("horizon_s", horizon_s), ("seeds", seeds),
@@ -99,7 +106,21 @@ def run_pipeline(logs: Sequence | str | Path | None = None, out_dir: str | Path 
     ident.write_report(out / "identify")
     ident.save(params_file)
     timings["identify"] = time.perf_counter() - t0
-    _say(log, f"      -> {params_file} ({timings['identify']:.0f} s)")
+    _say(log, f"      -> {params_file} ({timings['identify']:.0f} s), verdict {ident.status}")
+    # A failed identification is not tuned on (the same check as `hydroarc tune --params`):
+    # stop here with the reasons, unless force.
+    try:
+        for w in io.check_params_status(params_file, force=force):
+            _say(log, f"      warning: {w}")
+    except io.FailedParamsError as e:
+        result = PipelineResult(out_dir=out, params_file=params_file, gains_file=None,
+                                validated=False, timings_s=timings, stopped=str(e))
+        result.report = out / "report.md"
+        io.write_atomic(result.report, stopped_markdown(result, ident))
+        _say(log, f"stopped before tuning: the identification verdict is 'failed' "
+                  f"({'; '.join(ident.reasons) or 'no reasons recorded'}); see "
+                  f"{out / 'identify' / 'report.md'} (force=True / --force tunes anyway)")
+        return result
 
     # 2. tuning (+ the validation gate on held-out payloads and seeds)
     t0 = time.perf_counter()
@@ -154,6 +175,19 @@ def run_pipeline(logs: Sequence | str | Path | None = None, out_dir: str | Path 
     io.write_atomic(result.report, pipeline_markdown(result, ident, res, figures, truth))
     _say(log, f"done: {result.report}")
     return result
+
+
+def stopped_markdown(result: PipelineResult, ident) -> str:
+    """report.md of a pipeline stopped after a failed identification."""
+    lines = ["# hydroarc pipeline report", "",
+             "**Stopped after the identify stage: the identification verdict is `failed`**, so "
+             "nothing was tuned, validated or exported (`force=True`, or `hydroarc pipeline "
+             "--force`, tunes on these parameters anyway).", "",
+             f"Parameters: `identify/{Path(result.params_file).name}`; fit report: "
+             "`identify/report.md`.", "", "Reasons recorded in the parameter file:", ""]
+    lines += [f"- {r}" for r in (ident.reasons or ["(none recorded)"])]
+    lines += ["", "## Timings", ""] + [f"- {k}: {t:.0f} s" for k, t in result.timings_s.items()]
+    return "\n".join(lines) + "\n"
 
 
 def _synthetic_truth(logs) -> dict | None:

@@ -7,7 +7,8 @@ import sys
 from pathlib import Path
 
 from hydroarc_jax import io
-from hydroarc_jax.compare import CONTROLLERS, PAPER_CASES, comparison_markdown, run_comparison
+from hydroarc_jax.compare import (CONTROLLERS, LABELS, PAPER_CASES, comparison_markdown,
+                                  run_comparison)
 from hydroarc_jax.experiments import EXPERIMENT_NAMES
 from hydroarc_jax.plots import save_figure, series_to_csv, tracking_figure
 from hydroarc_jax.simulate import simulate
@@ -19,7 +20,8 @@ def register(sub):
     p = sub.add_parser(
         "simulate",
         help="simulate one experiment in closed loop and write summary, CSV and figure",
-        description="Simulate the truth plant (the plant file's valve, friction, sensor noise) under a "
+        description="Simulate the truth plant (the plant file's valve, friction, sensor noise; "
+        "the valve order and RK4 sub-steps of its 'model' block when identify wrote one) under a "
         "controller on one of the paper's experiments. Writes DIR/summary.json (errors in m, "
         "valve command in V, pressures in Pa, diverged flag and step), DIR/rollout.csv (one "
         "row per 1 ms sample) and DIR/tracking.png (error, pressures, command, estimates). "
@@ -44,13 +46,18 @@ def register(sub):
         "compare",
         help="the paper's comparison: ARC1, ARC2, PID on its four experiments",
         description="Run slow-p2p at 0 and 45 kg, fast-p2p at 0 kg and sine at 45 kg for "
-        "arc1, arc2 and pid on the truth plant. Writes DIR/comparison.json (a list of "
-        "summary records), DIR/comparison.md (our numbers beside the paper's statements, "
-        "and whether ARC1 <= ARC2 < PID holds) and one figure per experiment.",
+        "arc1, arc1v (the valve-aware ARC1-V), arc2 and pid (--controllers) on the truth "
+        "plant. Writes DIR/comparison.json (a list of summary records), DIR/comparison.md "
+        "(a summary table, our numbers beside the paper's statements, whether "
+        "ARC1 <= ARC2 < PID holds, ARC1-V against ARC1) and one figure per experiment.",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     options.add_params(c)
+    c.add_argument("--controllers", default=",".join(CONTROLLERS),
+                   help="comma-separated controllers to compare, in this order")
     c.add_argument("--arc-gains", help="gains JSON for arc1/arc2 (default: the paper's)")
+    c.add_argument("--arc1v-gains", help="gains JSON for arc1v/arc2v (default: the bundled, "
+                   "tuned data/gains_arc1v.json)")
     c.add_argument("--pid-gains", help="gains JSON for pid (default: classical PID+FF)")
     options.add_seed(c)
     options.add_duration(c, "simulate only the first SECONDS of each experiment (quick check)")
@@ -85,6 +92,28 @@ def _payload(args, params, prog: str) -> float:
                             "payload_kg") from None
 
 
+def _status_warnings(args, prog: str) -> None:
+    """A params file whose identification verdict is not ok is simulated (a simulation is how
+    one looks at what a fit got wrong), with its verdict and reasons as a warning."""
+    if args.params is not None:
+        for w in io.check_params_status(args.params, force=True):
+            print(f"{prog}: warning: {w}", file=sys.stderr)
+
+
+def _plant_config(args, prog: str):
+    """The truth plant's structure from the params file's ``model`` block (valve order and
+    RK4 sub-steps identify selected); a measurement delay there is noted, not simulated."""
+    _status_warnings(args, prog)
+    if args.params is None:
+        return io.plant_config_from_params(None)
+    model = io.model_block(args.params)
+    if model.get("delay_samples"):
+        print(f"{prog}: note: {args.params} records a measurement delay of "
+              f"{model['delay_samples']} sample(s) (model.delay_samples): a property of the "
+              "logger, not simulated", file=sys.stderr)
+    return io.plant_config_from_params(args.params)
+
+
 def diverged_message(prog: str, s: dict) -> str:
     cause = s.get("diverged_cause_text", "")
     return (f"{prog}: the rollout diverged at step {s['diverged_step']} (t = "
@@ -98,12 +127,13 @@ def cmd_simulate(args) -> int:
     io.check_seed(args.seed)
     duration = io.check_duration(args.duration)
     params = io.load_params(args.params)
+    config = _plant_config(args, prog)
     payload = _payload(args, params, prog)
     gains = io.load_gains(args.gains, args.controller)[1] if args.gains else None
     outputs.claim(prog, args.out, inputs=(args.params, args.gains), files=SIMULATE_FILES,
                   lock=False)
     res = simulate(args.controller, args.experiment, payload, params=params,
-                   gains=gains, seed=args.seed, duration=duration)
+                   gains=gains, seed=args.seed, duration=duration, config=config)
     res.summary["params_file"] = str(args.params or io.data_path(io.DEFAULT_PARAMS_FILE))
     res.summary["gains_file"] = str(args.gains or io.data_path(io.DEFAULT_GAINS_FILES[args.controller]))
     out = Path(args.out)
@@ -114,6 +144,7 @@ def cmd_simulate(args) -> int:
     s = res.summary
     print(f"{title}: max error {s['max_error_m']*1e3:.3f} mm, RMS {s['rms_error_m']*1e3:.3f} mm, "
           f"max |u| {s['max_abs_u_V']:.2f} V -> {out}/")
+    print(f"  truth plant: {s['truth_plant']}")
     if s["diverged"]:
         print(diverged_message(prog, s), file=sys.stderr)
         return 1
@@ -125,37 +156,62 @@ def cmd_compare(args) -> int:
     io.check_seed(args.seed)
     args.duration = io.check_duration(args.duration)
     params = io.load_params(args.params)
+    _status_warnings(args, prog)
+    order = io.model_block(args.params).get("valve_order", 1) if args.params else 1
+    if order != 1:
+        print(f"{prog}: warning: {args.params} asks for a valve of order {order} "
+              "(model.valve_order); compare simulates the first-order valve at the file's "
+              "valve_hz (use hydroarc simulate for the identified structure)", file=sys.stderr)
     if params.payload_kg:
         print(f"{prog}: note: each case sets its own payload; payload_kg = "
               f"{params.payload_kg:g} kg of {args.params} is not used", file=sys.stderr)
+    from hydroarc_jax.controllers import CONTROLLER_NAMES
+
+    controllers = tuple(dict.fromkeys(options.parse_names(args.controllers, CONTROLLER_NAMES,
+                                                          "--controllers")))
     gains = {}
     if args.arc_gains:
         g = io.load_gains(args.arc_gains, "arc1")[1]
         gains["arc1"] = gains["arc2"] = g
+    if args.arc1v_gains:
+        g = io.load_gains(args.arc1v_gains, "arc1v")[1]
+        gains["arc1v"] = gains["arc2v"] = g
     if args.pid_gains:
         gains["pid"] = io.load_gains(args.pid_gains, "pid")[1]
-    outputs.claim(prog, args.out, inputs=(args.params, args.arc_gains, args.pid_gains),
+    outputs.claim(prog, args.out,
+                  inputs=(args.params, args.arc_gains, args.arc1v_gains, args.pid_gains),
                   files=COMPARE_FILES, patterns=COMPARE_PATTERNS, lock=False)
     from tqdm import tqdm
 
-    bar = tqdm(total=len(PAPER_CASES) * len(CONTROLLERS), desc="compare", unit="run")
+    bar = tqdm(total=len(PAPER_CASES) * len(controllers), desc="compare", unit="run")
 
     def progress(rec):
         bar.set_postfix_str(f"{rec['experiment']} {rec['payload_kg']:g} kg {rec['controller']}")
         bar.update()
 
     records, series = run_comparison(params, gains, seed=args.seed, duration=args.duration,
-                                     progress=progress)
+                                     progress=progress, controllers=controllers)
     bar.close()
     out = Path(args.out)
     for (exp, payload), runs in series.items():
         fig = tracking_figure(runs, f"{exp}, payload {payload:g} kg")
         save_figure(fig, out / f"{exp}_{payload:g}kg.png")
-    note = ("Gains: " + (args.arc_gains or "the paper's ARC set (kp = k2s = k3s = 19, "
-            "Gamma = diag(0.01, 0.15))") + "; PID+FF: " + (args.pid_gains or
-            "the classical procedure of controllers/pid.py") + ".")
+    parts = []
+    if {"arc1", "arc2"} & set(controllers):
+        parts.append("ARC1/ARC2: " + (args.arc_gains or "the paper's ARC set (kp = k2s = k3s "
+                                      "= 19, Gamma = diag(0.01, 0.15))"))
+    if {"arc1v", "arc2v"} & set(controllers):
+        parts.append("ARC1-V: " + (args.arc1v_gains or "the bundled tuned set "
+                                   "data/gains_arc1v.json (validated by the held-out gate)"))
+    if "pid" in controllers:
+        parts.append("PID+FF: " + (args.pid_gains or
+                                   "the classical procedure of controllers/pid.py"))
+    note = "Gains: " + "; ".join(parts) + "."
     io.write_atomic(out / "comparison.md", comparison_markdown(records, note, params))
     io.write_atomic(out / "comparison.json", io.dumps(records))
+    for r in records:
+        print(f"  {r['experiment']:9s} {r['payload_kg']:4g} kg {LABELS.get(r['controller'], r['controller']):7s}"
+              f" max error {r['max_error_m'] * 1e3:7.3f} mm, RMS {r['rms_error_m'] * 1e3:6.3f} mm")
     print(f"wrote {out}/comparison.md, comparison.json and {len(series)} figures")
     diverged = [r for r in records if r["diverged"]]
     for r in diverged:

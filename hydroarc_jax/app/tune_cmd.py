@@ -238,6 +238,16 @@ def run(args) -> int:
 
     if args.params is not None:
         io.load_params(args.params)  # raises InputError naming the file and field
+        # A failed identification verdict is refused (exit 2) unless --force.
+        for w in io.check_params_status(args.params, force=args.force):
+            print(f"hydroarc tune: warning: {w}", file=sys.stderr)
+        model = io.model_block(args.params)
+        if model.get("valve_order", 1) != 1:
+            print(f"hydroarc tune: warning: {args.params} asks for a valve of order "
+                  f"{model['valve_order']} (model.valve_order, the structure identify "
+                  "selected); the tuner's truth plant (tuning.loss.TRUTH_CONFIG) is simulated "
+                  "with a first-order valve at the file's valve_hz, so the tuned gains are "
+                  "judged on that first-order equivalent", file=sys.stderr)
     if args.init is not None:
         io.load_gains(args.init, controller)
     spec = None
@@ -414,6 +424,10 @@ def register(sub) -> None:
                    help="CPU devices to shard the batches over (default: one per core)")
     p.add_argument("--checkpoint-every", type=int, default=5, metavar="N")
     p.add_argument("--resume", action="store_true", help="continue from DIR/checkpoint.json")
+    p.add_argument("--force", action="store_true",
+                   help="tune on a --params file whose identification verdict (its 'status', "
+                   "written by hydroarc identify) is 'failed' (refused with exit 2 otherwise); "
+                   "a warning names the reasons recorded in the file")
     options.add_no_plots(p, "tuning.png / pareto.png")
     options.add_quiet(p)
     options.add_out(p)
