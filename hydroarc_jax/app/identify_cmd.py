@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import sys
 from pathlib import Path
@@ -23,8 +24,11 @@ IDENTIFY_HELP = """\
 Identify kq1, kq2, beta_e and the friction curve (Fc, Fs, vs, b_v) from constant-velocity test
 logs. Static stage: flow gains and friction points from the detected steady windows. Dynamic
 stage: the differentiable plant driven by the logged valve command, fitted by output error over
-multiple-shooting segments (Levenberg-Marquardt), with Gauss-Newton standard errors and 95 %
-intervals. Writes the full parameter set (identified fields replaced) to --out.
+multiple-shooting segments (Levenberg-Marquardt); the valve bandwidth valve_hz too; on model
+mismatch a structure search (second-order valve, measurement delay, leakage); robust standard
+errors and 95 % intervals (--covariance); a verdict ok / warning / failed with its reasons
+(failed: exit 1, the files are still written, and tune/pipeline refuse them without --force).
+Writes the full parameter set (identified fields replaced) to --out.
 
 CSV format: header row with t, x, p1, p2, u (optional v, ps, pr); units as name[unit]
 (t[ms], x[mm], v[mm/s], p[bar|MPa|kPa|psi|Pa]); '#' comments; '# key: value' metadata before
@@ -82,15 +86,95 @@ def _load_options(args):
         raise InputError(str(e), field="--delimiter") from None
 
 
+def _name_values(items, flag: str, valid) -> dict:
+    """['kq1=1e-9,Ctm=2e-13', 'vs=0.003'] -> {name: float > 0}, names from ``valid``."""
+    out = {}
+    for item in [t.strip() for text in items for t in text.split(",") if t.strip()]:
+        if "=" not in item:
+            raise InputError(f"expected NAME=STD items, got {item!r}", field=flag)
+        k, v = (x.strip() for x in item.split("=", 1))
+        if k not in valid:
+            raise InputError(f"unknown parameter {k!r}; valid: {', '.join(valid)}", field=flag)
+        try:
+            x = float(v)
+        except ValueError:
+            x = float("nan")
+        if not (math.isfinite(x) and x > 0):
+            raise InputError(f"{k}: expected a number > 0 (SI), got {v!r}", field=flag)
+        out[k] = x
+    return out
+
+
+def identify_config(args):
+    """The :class:`identification.IdentifyConfig` of the identify flags (every setting the
+    Python API has that a command-line user needs), each checked with the flag named."""
+    import dataclasses
+
+    from hydroarc_jax.plant import PlantConfig
+    from identification import IdentifyConfig
+    from identification import dynamic_fit as dfit
+    from identification.logs import parse_column_map
+
+    fittable = tuple(dfit.FITTABLE)
+    valve_model = args.valve_model if args.valve_model is not None else "auto"
+    delay = args.delay_samples if args.delay_samples is not None else "auto"
+    if delay != "auto":
+        try:
+            delay = int(delay)
+        except ValueError:
+            delay = -1
+        if not 0 <= delay <= 50:
+            raise InputError(f"expected 'auto' or a number of samples 0..50, got "
+                             f"{args.delay_samples!r}", field="--delay-samples")
+    leakage_search = not args.no_leakage_search
+    if args.no_structure_search:
+        clash = [f for f, v in (("--valve-model auto", args.valve_model == "auto"),
+                                ("--delay-samples auto", args.delay_samples == "auto"))
+                 if v]
+        if clash:
+            raise InputError(f"contradicts {', '.join(clash)}", field="--no-structure-search")
+        valve_model = "config"
+        delay = 0 if args.delay_samples is None else delay
+        leakage_search = False
+    carry = ()
+    if args.carry_priors is not None and args.carry_priors.strip().lower() not in ("none", ""):
+        carry = tuple(n.strip() for n in args.carry_priors.split(",") if n.strip())
+        bad = [n for n in carry if n not in fittable]
+        if bad:
+            raise InputError(f"unknown parameter(s) {bad}; valid: {', '.join(fittable)}",
+                             field="--carry-priors")
+    elif args.carry_priors is None:
+        carry = IdentifyConfig().carry_priors
+    prior_std = _name_values(args.prior_std, "--prior-std", fittable) or None
+    if args.max_rel_std is not None and not (math.isfinite(args.max_rel_std)
+                                             and 0 < args.max_rel_std <= 10):
+        raise InputError(f"expected a relative standard error in (0, 10], got "
+                         f"{args.max_rel_std!r}", field="--max-rel-std")
+    for flag, v in (("--segment-s", args.segment_s), ("--prefix-s", args.prefix_s)):
+        if not (math.isfinite(v) and v > 0):
+            raise InputError(f"must be > 0 seconds, got {v!r}", field=flag)
+    if args.max_iter < 1:
+        raise InputError(f"must be >= 1, got {args.max_iter}", field="--max-iter")
+    kw = dict(fix=args.fix, columns=parse_column_map(args.columns), fit_offset=args.fit_offset,
+              fit_valve=args.fit_valve, fit_leakage=args.fit_leakage,
+              dynamic=not args.static_only, segment_s=args.segment_s, prefix_s=args.prefix_s,
+              max_iter=args.max_iter, covariance=args.covariance, valve_model=valve_model,
+              delay_samples=delay, leakage_search=leakage_search, carry_priors=carry,
+              propagate_held=not args.conditional_intervals, prior_std=prior_std,
+              plant_config=dataclasses.replace(PlantConfig(), valve_order=args.valve_order),
+              load_options=_load_options(args))
+    if args.max_rel_std is not None:
+        kw["max_rel_std"] = args.max_rel_std
+    return IdentifyConfig(**kw)
+
+
 def identify_main(args) -> int:
     from tqdm import tqdm
 
     from identification import identify
-    from identification.logs import parse_column_map
 
     out = Path(args.out)
-    columns = parse_column_map(args.columns)
-    load_options = _load_options(args)
+    cfg = identify_config(args)
     # Output paths before any work: writable, not an input, locked against a second run.
     inputs = [*args.logs, *(args.validate or []), args.init]
     outputs.check_input_names(inputs, "LOGS")
@@ -117,11 +201,8 @@ def identify_main(args) -> int:
         print("hydroarc identify: loading logs, static stage, compiling the plant model "
               "(first call takes a while) ...", file=sys.stderr)
     try:
-        res = identify(args.logs, init=args.init, fix=args.fix, validate=args.validate,
-                       columns=columns, fit_offset=args.fit_offset, fit_valve=args.fit_valve,
-                       fit_leakage=args.fit_leakage, dynamic=not args.static_only,
-                       segment_s=args.segment_s, max_iter=args.max_iter, progress=progress,
-                       load_options=load_options)
+        res = identify(args.logs, cfg, init=args.init, validate=args.validate,
+                       progress=progress)
     finally:
         if bar is not None:
             bar.close()
@@ -200,5 +281,55 @@ def register(subparsers) -> None:
     q.add_argument("--no-unit-checks", action="store_true",
                    help="skip the unit-slip and metadata plausibility checks (only for a rig "
                    "outside the bounds of identification/logs.py)")
+    g = q.add_argument_group(
+        "structure search", "When the residuals of the first fit show model mismatch (a "
+        "channel's residual variance above 2x the noise, or residuals not white in more than "
+        "10 % of the series), identify tries a second-order valve, a measurement delay of 1 "
+        "then 2 samples and a free cross-port leakage Ctm, each kept only when it lowers the "
+        "cost significantly; the chosen structure is written under 'model' in params.json")
+    g.add_argument("--valve-order", type=int, choices=(1, 2), default=1,
+                   help="valve model of the first fit: 1 first-order lag (default), 2 "
+                   "second-order (valve_zeta fitted too)")
+    g.add_argument("--valve-model", choices=("auto", "config"), default=None,
+                   help="auto (default): also try the second-order valve when the residuals "
+                   "call for it; config: only the --valve-order valve")
+    g.add_argument("--delay-samples", metavar="auto|N", default=None,
+                   help="measurement delay between the command and x, p1, p2 in samples: auto "
+                   "(default: 0, and 1 or 2 tried on mismatch) or a fixed 0..50")
+    g.add_argument("--no-leakage-search", action="store_true",
+                   help="do not try freeing the cross-port leakage Ctm on mismatch")
+    g.add_argument("--no-structure-search", action="store_true",
+                   help="fit only the given structure: --valve-model config, --delay-samples 0 "
+                   "(unless given), --no-leakage-search (intervals on mismatched logs are then "
+                   "too narrow: the verdict says so)")
+    u = q.add_argument_group(
+        "uncertainty", "How the standard errors and 95 % intervals are computed, and what "
+        "happens to a parameter the logs cannot identify")
+    u.add_argument("--covariance", choices=("robust", "gauss-newton", "segments", "logs"),
+                   default="robust",
+                   help="robust (default): per parameter the widest of the Gauss-Newton and the "
+                   "two cluster-sandwich intervals (honest under model mismatch, measured in "
+                   "docs/identification.md); gauss-newton: s^2 H^-1 (exact model, white noise); "
+                   "segments / logs: the sandwich clustered over 0.5 s segments / over logs "
+                   "(Student-t with logs-1 dof)")
+    u.add_argument("--max-rel-std", type=float, default=None, metavar="R",
+                   help="a parameter whose relative standard error would exceed R is not "
+                   "identifiable and is held at its prior, the --init file's value (default "
+                   "0.1)")
+    u.add_argument("--prior-std", action="append", default=[], metavar="NAME=STD,...",
+                   help="prior standard deviation (SI) of a parameter when it is held "
+                   "(default: the --init file's std_errors, else 20 %% for kq, 30 %% for the "
+                   "valve, 50 %% for beta_e and friction, 1e-13 for Ctm); repeatable")
+    u.add_argument("--carry-priors", metavar="NAMES|none", default=None,
+                   help="parameters held at the --init file's value whose prior uncertainty is "
+                   "carried into the other intervals (default Ctm: the cross-port leakage, "
+                   "which a plant file sets to 0); 'none': hold them exactly")
+    u.add_argument("--conditional-intervals", action="store_true",
+                   help="do not propagate the held parameters' prior uncertainty: the intervals "
+                   "are then conditional on the held values (listed in conditional_on, and a "
+                   "warning in the verdict)")
+    u.add_argument("--prefix-s", type=float, default=0.3, metavar="S",
+                   help="commands before each segment run through the valve model to rebuild "
+                   "the spool state (default 0.3 s)")
     options.add_quiet(q)
     q.set_defaults(func=identify_main)
