@@ -38,7 +38,8 @@ def test_compare_end_to_end(tmp_path):
     out = tmp_path / "cmp"
     assert main(["compare", "--duration", "0.4", "--out", str(out)]) == 0
     records = json.loads((out / "comparison.json").read_text())
-    assert len(records) == 12 and {r["controller"] for r in records} == {"arc1", "arc2", "pid"}
+    assert len(records) == 16
+    assert {r["controller"] for r in records} == {"arc1", "arc1v", "arc2", "pid"}
     md = (out / "comparison.md").read_text()
     assert "ARC1 <= ARC2 < PID" in md and "Paper:" in md
     assert len(list(out.glob("*.png"))) == 4
