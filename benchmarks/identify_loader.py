@@ -3,6 +3,7 @@ a bare ``np.loadtxt`` of the same file, and the peak memory of each (in a fresh 
 
     python benchmarks/identify_loader.py --rows 10000000        # ~430 MB log in a temp folder
     python benchmarks/identify_loader.py --rows 1000000 --repeat 5
+    python benchmarks/identify_loader.py --rows 10000000 --log /tmp/big10m.csv   # kept for reruns
 
 The log is the bundled format (``t[s],x[mm],p1[bar],p2[bar],u[V]``, 4-5 decimals, 1 kHz) of a
 plausible motion (a 10 s triangle over most of the stroke), so every plausibility check runs
@@ -109,16 +110,26 @@ def main(argv=None):
     ap.add_argument("--rows", type=int, default=1_000_000)
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--dir", help="folder for the log (default: a temporary one, removed after)")
+    ap.add_argument("--log", metavar="FILE", help="use (and keep) this log: written there if "
+                    "it does not exist or has another row count (a 10 M-row log takes minutes "
+                    "to write)")
     ap.add_argument("--child", nargs=2, metavar=("WHICH", "PATH"), help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.child:
         return child(*args.child)
 
     with tempfile.TemporaryDirectory(dir=args.dir) as tmp:
-        path = Path(tmp) / "big.csv"
+        path = Path(args.log) if args.log else Path(tmp) / "big.csv"
         t0 = time.perf_counter()
-        size = write_log(path, args.rows)
-        print(f"log: {args.rows:,} rows, {size / 1e6:.1f} MB, written in {time.perf_counter() - t0:.1f} s "
+        rows_file = path.with_name(path.name + ".rows")
+        if args.log and path.is_file() and rows_file.is_file() \
+                and rows_file.read_text().strip() == str(args.rows):
+            size, how = path.stat().st_size, "reused"
+        else:
+            size, how = write_log(path, args.rows), "written"
+            if args.log:
+                rows_file.write_text(str(args.rows))
+        print(f"log: {args.rows:,} rows, {size / 1e6:.1f} MB, {how} in {time.perf_counter() - t0:.1f} s "
               f"({os.cpu_count()} CPUs; numpy {np.__version__})")
         from identification.logs import load_log
         lg = load_log(path)  # warm-up (imports, page cache); also checks the result
@@ -152,7 +163,13 @@ def main(argv=None):
               + memtxt)
     print(f"speed ratio load_log / np.loadtxt (rows/s, wall): default threads "
           f"{wall['loadtxt'] / wall['ours']:.2f}x, one thread {wall['loadtxt'] / wall['ours1']:.2f}x; "
-          f"CPU time, one thread: {cpu['loadtxt'] / cpu['ours1']:.2f}x")
+          f"CPU time: one thread {cpu['loadtxt'] / cpu['ours1']:.2f}x, default threads (all "
+          f"threads' CPU) {cpu['loadtxt'] / cpu['ours']:.2f}x")
+    print(json.dumps({"rows": args.rows, "bytes": size, "repeat": args.repeat,
+                      "wall_s": wall, "cpu_s": cpu,
+                      "peak_over_file": {w: m["peak"] / size for w, m in mem.items()},
+                      "peak_above_imports_over_file": {w: (m["peak"] - m["base"]) / size
+                                                       for w, m in mem.items()}}))
     print(f"SI values equal to np.loadtxt's times the unit factors: {same}")
     print("load_log also converts to SI, checks time, sampling, ranges and units, and keeps the "
           "line number of every row; np.loadtxt only parses.")

@@ -298,3 +298,15 @@ def test_any_combination_of_format_features(tmp_path_factory, reference, delim, 
     p = tmp_path_factory.mktemp("combo") / "run.csv"
     p.write_bytes((b"\xef\xbb\xbf" if bom else b"") + raw)
     _same(load_log(p, options=LoadOptions(block_bytes=block)), reference)
+
+
+def test_block_parser_ninth_character_per_column():
+    """A column of 8 digits and a point (a 10 M-row log's time) beside short columns and a
+    column of longer tokens: each column takes its own path, bit-identical to float()."""
+    rows = [("1234.5678", "-0.5", "123456.789", "7"), ("99999.999", "12.25", "-1.0", "-0.0"),
+            ("-.12345678", "3", "12345678.12345678", "0.001"), ("1.5", "-7.125", "0", "8")]
+    block = "".join(",".join(r) + "\n" for r in rows).encode()
+    got = parse_fast(padded(block), len(block), ord(","), 4)
+    want = np.array([[float(c) for c in r] for r in rows])
+    assert got is not None
+    assert np.array_equal(got.view(np.uint64), want.view(np.uint64))
