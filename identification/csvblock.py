@@ -150,22 +150,19 @@ def parse_fast(buf: np.ndarray, n: int, delim: int, ncols: int) -> np.ndarray | 
     n_chars = n_dig + has_point  # digits and the point
     long_cols = []
     if n_chars.max() > 8:
-        col_max = n_chars.reshape(nrows, ncols).max(axis=0)
-        # Columns with tokens of eight digits and a point (t = 1234.5678): the shift freed the
-        # low byte for the ninth character from the end, one byte gather, per column (the
-        # other columns of a log rarely need it: a 10 M-row log's time column does).
-        for j in np.flatnonzero(col_max == 9):
-            col = np.s_[j::ncols]
-            nine = n_chars[col] == 9
-            nine &= n_frac[col] < 8  # (with 8 frac digits the ninth character is the point)
-            x9 = buf.take(end[col] + (PAD - 9)).astype(np.uint64)
+        # Eight digits and a point (t = 1234.5678): the shift freed the low byte for the
+        # ninth character from the end, one byte gather.
+        nine = n_chars == 9
+        nine &= n_frac < 8  # (with 8 frac digits the ninth character is the point)
+        if nine.any():
+            x9 = buf.take(end + (PAD - 9)).astype(np.uint64)
             x9 ^= _U(0x30)
             x9 *= nine
-            d[col] |= x9
+            d |= x9
         # Columns with still longer tokens (a pressure in Pa, 12345.6789): the int digits come
         # from a second word, the one before the point; per column (strided views, no fancy
         # indexing), for every token of that column.
-        long_cols = [int(j) for j in np.flatnonzero(col_max > 9)]
+        long_cols = [j for j in range(ncols) if n_chars[j::ncols].max() > 9]
     d2 = d.reshape(nrows, ncols)
     m_long = []
     for j in long_cols:
