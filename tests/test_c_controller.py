@@ -79,7 +79,8 @@ class CLib:
         buf = ctypes.create_string_buffer(self.size)
         return buf, ctypes.addressof(buf)
 
-    def replay(self, raw: np.ndarray, xld: np.ndarray, states=None, window: int = 0):
+    def replay(self, raw: np.ndarray, xld: np.ndarray, states=None, window: int = 0,
+               scale=None):
         """Commands for the raw readings (T, 4) and desired positions (T,): init from the
         first sample, then a step at every sample (the rollout's order).
 
@@ -87,7 +88,7 @@ class CLib:
         C state is compared with it and then re-synchronised to it every ``window`` samples
         (the struct is public: est[3], ref[3], the controller's fields, all hydroarc_real).
         Returns (commands, largest state difference seen before a re-synchronisation,
-        relative to max(1, |value|))."""
+        relative to max(1, |value|), or to max(scale, |value|) with ``scale`` (S,))."""
         raw = np.ascontiguousarray(raw, dtype=np.float64)
         buf, s = self.new_state()
         view = np.ctypeslib.as_array((ctypes.c_double * (self.size // 8)).from_buffer(buf))
@@ -99,8 +100,9 @@ class CLib:
         for k in range(len(xld)):
             if states is not None and window and k % window == 0:
                 ref = states[k]
+                floor = 1.0 if scale is None else scale
                 state_err = max(state_err, float(np.max(
-                    np.abs(view - ref) / np.maximum(1.0, np.abs(ref)))))
+                    np.abs(view - ref) / np.maximum(floor, np.abs(ref)))))
                 view[:] = ref
             u[k] = step(s, base + 32 * k, float(xld[k]))
         return u, state_err

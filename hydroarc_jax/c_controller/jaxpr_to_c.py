@@ -9,7 +9,15 @@ hand, and the C computes the same operation sequence as the JAX controller.
 
 Scope: the primitives that scalar control laws made of ``jax.numpy`` elementwise
 arithmetic, ``where``/``clip``, small stacks and slices, and nested ``jit``/``custom_jvp``
-calls produce. Anything else (loops, gathers, random numbers, integer arithmetic) raises
+calls produce, and indexed updates ``x.at[i].set/add`` at constant indices.
+
+**Constants are folded.** An operation whose inputs are all constants (literals, the closed
+jaxpr's constants, or results of such operations) is evaluated at export time by JAX itself
+(``primitive.bind``, the same primitive the closed loop runs) and enters the C as a
+literal; this is what XLA does with the same program. It is how a law may compute from its
+gains with any primitive (the valve-aware ARC discretises its reference filter, a matrix
+exponential with loops and integer arithmetic, from the gain ``wf``): only the operations
+that depend on the controller's inputs need a C translation. Anything else (loops, gathers, random numbers, integer arithmetic) raises
 :class:`UnsupportedPrimitive` at export time, naming the primitive and the source line, so a
 user geometry that cannot be exported fails loudly instead of producing wrong C.
 
@@ -51,6 +59,13 @@ def real_literal(x: float) -> str:
 class _Val:
     elems: np.ndarray  # object array of C expressions, the value's shape
     kind: str  # "real" or "bool"
+
+
+@dataclass
+class _Const:
+    """A value known at export time (numpy array of its own dtype, any dtype)."""
+
+    value: np.ndarray
 
 
 @dataclass
@@ -145,7 +160,8 @@ class CFunctionBody:
 
     stmts: list = field(default_factory=list)
     outputs: list = field(default_factory=list)  # per output: object array of expressions
-    primitives: set = field(default_factory=set)
+    primitives: set = field(default_factory=set)  # translated into C
+    folded: set = field(default_factory=set)  # evaluated at export time (constant inputs)
 
     def lines(self, indent: str = "    ") -> list:
         """The live statements (dead code removed), one C line each."""
@@ -189,16 +205,27 @@ class _Translator:
             out[idx] = ("1" if bool(v) else "0") if kind == "bool" else real_literal(v)
         return _Val(out, kind)
 
-    def read(self, env, atom) -> _Val:
+    def read(self, env, atom):
         if isinstance(atom, jcore.Literal):
-            return self.literal(atom.val, atom.aval)
+            return _Const(np.asarray(atom.val, dtype=atom.aval.dtype))
         return env[atom]
+
+    def as_val(self, x, prim="?") -> _Val:
+        """A value as C expressions: a constant becomes literals (float and bool only)."""
+        if isinstance(x, _Const):
+            try:
+                return self.literal(x.value, x.value)
+            except UnsupportedPrimitive:
+                raise UnsupportedPrimitive(
+                    f"{prim}: an input of type {x.value.dtype} that is not known at export "
+                    "time (float and bool only)") from None
+        return x
 
     # -- the interpreter ----------------------------------------------------------------
     def run(self, jaxpr, consts, args) -> list:
         env = {}
         for v, c in zip(jaxpr.constvars, consts):
-            env[v] = self.literal(c, v.aval)
+            env[v] = _Const(np.asarray(c))
         for v, a in zip(jaxpr.invars, args):
             env[v] = a
         for eqn in jaxpr.eqns:
@@ -209,12 +236,30 @@ class _Translator:
                     env[v] = o
         return [self.read(env, a) for a in jaxpr.outvars]
 
+    def fold(self, eqn, ins) -> list:
+        """Evaluate ``eqn`` on constant inputs with JAX (export time)."""
+        params = eqn.primitive.get_bind_params(eqn.params)
+        with eqn.ctx.manager:
+            outs = eqn.primitive.bind(*[i.value for i in ins], **params)
+        if not eqn.primitive.multiple_results:
+            outs = [outs]
+        return [_Const(np.asarray(o)) for o in outs]
+
     def eqn(self, eqn, ins) -> list:
         prim = eqn.primitive.name
-        self.body.primitives.add(prim)
         where = _where(eqn) or self.call_site  # inside jnp's own jits: the caller's line
         p = eqn.params
         out_avals = [v.aval for v in eqn.outvars]
+
+        if all(isinstance(i, _Const) for i in ins) and not eqn.effects:
+            self.body.folded.add(prim)
+            return self.fold(eqn, ins)
+        self.body.primitives.add(prim)
+        if prim in ("scatter", "scatter-add", "dynamic_slice", "dynamic_update_slice",
+                    "gather"):
+            return self._indexed(prim, eqn, ins, where)
+        if prim not in _CALLS:
+            ins = [self.as_val(i, prim) for i in ins]
 
         if prim in _CALLS:
             sub = p.get("jaxpr", p.get("call_jaxpr", p.get("fun_jaxpr")))
@@ -355,6 +400,52 @@ class _Translator:
             f"the exported law may use elementwise jax.numpy arithmetic, where/clip, "
             f"stack/slice and nested jit/custom_jvp only")
 
+    def _indexed(self, prim, eqn, ins, where) -> list:
+        """Indexed reads and updates at indices known at export time. JAX applies the
+        operation itself to arrays of element numbers (operand element k is k + 1, update
+        element k is -(k + 1)), which says where each output element comes from; the C is
+        then re-indexing, and for scatter-add one addition per update element (where it
+        lands is found by scatter-adding a one-hot update onto zeros)."""
+        idx_pos = {"scatter": (1,), "scatter-add": (1,), "gather": (1,),
+                   "dynamic_slice": tuple(range(1, len(ins))),
+                   "dynamic_update_slice": tuple(range(2, len(ins)))}[prim]
+        if any(not isinstance(ins[k], _Const) for k in idx_pos):
+            raise UnsupportedPrimitive(f"{prim} at an index computed at run time ({where})")
+        data = [k for k in range(len(ins)) if k not in idx_pos]
+        vals = {k: self.as_val(ins[k], prim) for k in data}
+        kind = _kind_of(eqn.outvars[0].aval, prim)
+        dtype = np.dtype(eqn.invars[data[0]].aval.dtype)
+        if kind != "real":
+            raise UnsupportedPrimitive(f"{prim} on {dtype} values ({where})")
+        base = vals[data[0]].elems
+        if prim == "scatter-add":
+            upd = vals[data[1]].elems
+            out = base.copy()
+            for j in range(upd.size):
+                onehot = np.zeros(upd.size, dtype=dtype)
+                onehot[j] = 1.0
+                hit = self.fold(eqn, [_Const(np.zeros(base.shape, dtype=dtype)), ins[1],
+                                      _Const(onehot.reshape(upd.shape))])[0].value
+                for i in zip(*np.nonzero(hit)):
+                    out[i] = self.emit(kind, f"{out[i]} + {upd.ravel()[j]}", where)
+            return [_Val(out, kind)]
+        codes = {data[0]: np.arange(1, base.size + 1, dtype=dtype).reshape(base.shape)}
+        srcs = {1: base.ravel()}
+        if len(data) > 1:
+            upd = vals[data[1]].elems
+            codes[data[1]] = -np.arange(1, upd.size + 1, dtype=dtype).reshape(upd.shape)
+            srcs[-1] = upd.ravel()
+        args = [_Const(codes[k]) if k in codes else ins[k] for k in range(len(ins))]
+        mapped = self.fold(eqn, args)[0].value
+        out = np.empty(mapped.shape, dtype=object)
+        for i in np.ndindex(mapped.shape):
+            c = int(mapped[i])
+            if c == 0 or float(mapped[i]) != c:
+                raise UnsupportedPrimitive(f"{prim}: an output element from no single input "
+                                           f"element ({where})")
+            out[i] = srcs[1][c - 1] if c > 0 else srcs[-1][-c - 1]
+        return [_Val(out, kind)]
+
     def _elementwise(self, val: _Val, fn, kind: str) -> _Val:
         out = np.empty(val.elems.shape, dtype=object)
         for idx in np.ndindex(out.shape):
@@ -395,5 +486,5 @@ def translate(closed_jaxpr, inputs) -> CFunctionBody:
         arr[...] = flat
         args.append(_Val(arr, _kind_of(v.aval, "input")))
     outs = tr.run(jaxpr, closed_jaxpr.consts, args)
-    tr.body.outputs = [o.elems for o in outs]
+    tr.body.outputs = [tr.as_val(o, "output").elems for o in outs]
     return tr.body
