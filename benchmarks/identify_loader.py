@@ -149,8 +149,11 @@ def main(argv=None):
                 cpu[which] = min(cpu[which], time.process_time() - c0)
                 del out
         mem = {w: measure_memory(w, path) for w in ("ours", "loadtxt")}
+    from identification.logs import default_threads
+
     print(f"best of {args.repeat}; CPU s = process time (all threads), the fairer figure when the "
-          "machine is shared")
+          f"machine is shared; default threads now: {default_threads()} (load average "
+          f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs)")
     print(f"{'loader':>34s} {'wall s':>7s} {'rows/s':>11s} {'CPU s':>7s} {'peak RSS':>9s} {'/file':>6s} "
           f"{'above imports':>13s} {'/file':>6s}")
     labels = {"ours": "load_log (threads: default)", "ours1": "load_log (threads=1)",

@@ -140,8 +140,9 @@ class LoadOptions:
         metadata ranges); turn off only for a rig outside the bounds named in this module.
     payload_max_kg, supply_range_pa: the metadata bounds (see PAYLOAD_MAX_KG, SUPPLY_*_PA).
     block_bytes: size of the blocks the numeric part is parsed in (memory vs. speed).
-    threads: threads parsing blocks of a large file at once (None: up to 4, one per CPU; 1:
-        none). Small files (under 8 blocks) are parsed in the calling thread.
+    threads: threads parsing blocks of a large file at once (None: :func:`default_threads`,
+        one per idle CPU, up to 4; 1: none). Small files (under 8 blocks) are parsed in the
+        calling thread.
     """
 
     min_samples: int = 100
@@ -867,12 +868,27 @@ def _load(f, path, params, column_map, options) -> Log:
     return log
 
 
+def default_threads() -> int:
+    """Threads that parse a large log when ``LoadOptions.threads`` is None: one per idle CPU
+    (the CPUs less the 1-minute load average), at most 4, at least 1. On a machine whose
+    cores are busy, threads only fight over the GIL between numpy calls: measured on a shared
+    2-core VM at load 8, two threads took 0.35 s wall and 0.29 s CPU for a 1 M-row log where
+    one took 0.24 s and 0.21 s (benchmarks/identify_loader.py); on the idle machine two
+    threads were 2.3x faster than np.loadtxt."""
+    n = os.cpu_count() or 1
+    try:
+        busy = int(os.getloadavg()[0])
+    except (AttributeError, OSError):  # no load average (Windows)
+        busy = 0
+    return max(1, min(4, n - busy))
+
+
 def _parsed(parser: _BlockParser, block0: _Block, blocks, size: int, threads: int | None,
             first: int):
     """Each block's parse, in file order (the first block's first line is ``first``); on a
     pool of threads for a large file. A row error becomes an InputError naming the file's
     line; the blocks before it have parsed cleanly."""
-    workers = threads if threads is not None else min(4, os.cpu_count() or 1)
+    workers = threads if threads is not None else default_threads()
     base = first
 
     def result(item):
