@@ -2,8 +2,10 @@
 
     PYTHONPATH=. .venv/bin/python benchmarks/c_controller.py            # ~1 min, 2 cores
     PYTHONPATH=. .venv/bin/python benchmarks/c_controller.py --quick    # shorter timing loops
+    ... --controllers arc1,arc1v                                         # a subset
 
-What it measures, for ARC1, ARC2 and PID+FF with the bundled gains and plant:
+What it measures, for ARC1, ARC2, PID+FF and ARC1-V (arc1v) with the bundled gains and
+plant (``--controllers``, any of hydroarc_jax.c_controller.CONTROLLERS):
 
 - **ns per hydroarc_step**: a C main (compiled ``-O2``, no ``-march``) replays a recorded
   closed-loop measurement sequence (fast-p2p, 4 s, noisy sensors) through
@@ -176,6 +178,8 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true", help="shorter timing loops")
     ap.add_argument("--json", action="store_true", help="also print one JSON line")
+    ap.add_argument("--controllers", default="arc1,arc2,pid,arc1v",
+                    help="comma-separated controllers to measure")
     args = ap.parse_args(argv)
     cc = shutil.which("gcc") or shutil.which("cc")
     if cc is None:
@@ -190,7 +194,8 @@ def main(argv=None):
     res = {"machine": {"cpu": platform.processor() or platform.machine(),
                        "cores": len(os.sched_getaffinity(0)), "compiler": cc,
                        "jax": jax.__version__},
-           "experiment": "fast-p2p", "samples": n, "controllers": {}}
+           "experiment": "fast-p2p", "samples": n, "controllers": {},
+           "load_avg_start": os.getloadavg()}
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
             if line.startswith("model name"):
@@ -201,7 +206,7 @@ def main(argv=None):
 
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        for name in ("arc1", "arc2", "pid"):
+        for name in args.controllers.split(","):
             gains = io.load_gains(None, name)[1]
             ctrl = make_controller(name, gains.as_arrays(), PARAMS, Ts=TS)
             raw, u_rec, _ = (np.asarray(a) for a in jax.jit(
@@ -247,12 +252,17 @@ def main(argv=None):
                             str(d / "hydroarc_controller.c"), "-lm"], check=True)
             u_c = _c_replay(lib, raw, x_ref)
             g = jax.jit(_controller_only)  # the controller as an argument: not constants
-            u_alt = np.asarray(g(ctrl, raw_j, xr_j))
+            try:
+                u_alt = np.asarray(g(ctrl, raw_j, xr_j))
+            except TypeError:  # a controller that is not a pytree cannot be an argument
+                u_alt = np.full_like(u_rec, np.nan)
             r["replay_free_max_du_c_V"] = float(np.max(np.abs(u_c - u_rec)))
             r["replay_free_max_du_jax_const_V"] = float(np.max(np.abs(u_j - u_rec)))
             r["replay_free_max_du_jax_args_V"] = float(np.max(np.abs(u_alt - u_rec)))
             r["replay_first_second_max_du_c_V"] = float(np.max(np.abs(u_c - u_rec)[:1000]))
+            r["generated_c_lines"] = len((d / "hydroarc_controller.c").read_text().splitlines())
             res["controllers"][name] = r
+    res["load_avg_end"] = os.getloadavg()
 
     print(f"machine: {res['machine']['cpu']}, {res['machine']['cores']} cores, jax "
           f"{res['machine']['jax']}, {cc} -O2; fast-p2p log, {n} samples\n")
