@@ -355,6 +355,11 @@ def save_params(path, params: PlantParams, **extra) -> None:
     write_atomic(path, dumps(params_document(params, **extra)))
 
 
+#: Gain fields added after version 1 of the gains format; a file without them gets the
+#: gains pytree's default (the paper's law: the adaptation schedule off).
+OPTIONAL_GAIN_FIELDS = ("gamma_hold", "v_adapt")
+
+
 def gains_from_dict(controller: str, values: dict, path="<dict>"):
     """Validate a gains mapping for ``controller`` (a name of the controller registry)."""
     spec = CONTROLLERS[controller]
@@ -369,6 +374,10 @@ def gains_from_dict(controller: str, values: dict, path="<dict>"):
                          path, unknown[0])
     out = {}
     for name in known:
+        if name not in values and name in OPTIONAL_GAIN_FIELDS:
+            # added after version 1 of the gains format: a file that predates them means
+            # the law it was written for (the defaults are the paper's)
+            values = {**values, name: cls._field_defaults[name]}
         if name not in values:
             raise InputError("missing", path, name)
         if arc and name in ARC_VECTOR_FIELDS:
@@ -387,6 +396,9 @@ def gains_from_dict(controller: str, values: dict, path="<dict>"):
             if name == "wf":
                 _check_range(v, path, name, *limits.WF_RANGE,
                              "the reference filter's bandwidth, rad/s")
+            if name == "gamma_hold" and v > 1.0:
+                raise InputError(f"must be in [0, 1] (a share of the adaptation rates), got "
+                                 f"{v!r}", path, name)
             out[name] = v
     g = cls(**out)
     if arc:

@@ -131,6 +131,12 @@ class ArcGains(NamedTuple):
     w2: float = 1.0
     w3: float = 1.0
     wf: float = 50.0  # reference filter (s + wf)^3, rad/s
+    #: Standstill schedule of the adaptation (an extension; the defaults are the paper's law):
+    #: the rates are Gamma s(t) with s = gamma_hold + (1 - gamma_hold)(1 - exp(-(x1d'/v_adapt)^2)),
+    #: full while the reference moves, ``gamma_hold`` times Gamma while it stands still.
+    #: gamma_hold = 1 is the paper's law exactly (s = 1). See controllers/arc.py.
+    gamma_hold: float = 1.0
+    v_adapt: float = 0.002  # m/s: reference speed above which the full rates apply
 
     def as_arrays(self) -> "ArcGains":
         return ArcGains(*(jnp.asarray(v, dtype=float) for v in self))
@@ -178,6 +184,8 @@ class ArcValveGains(NamedTuple):
     w2: float = 1.0
     w3: float = 1.0
     wf: float = 50.0
+    gamma_hold: float = 1.0  # the ARC's standstill schedule (see ArcGains)
+    v_adapt: float = 0.002
     k4: float = 30.0
     deriv_hz: float = 20.0
 

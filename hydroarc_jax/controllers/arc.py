@@ -204,7 +204,8 @@ class ArcController:
         tau = g.w2 * z2 * phi2 + g.w3 * z3 * phi3
         if "adaptation_sign" in self.ablate:
             tau = -tau
-        theta = project(th + self.Ts * jnp.asarray(g.gamma) * tau, g.theta_min, g.theta_max)
+        rate = adaptation_schedule(xd1, g.gamma_hold, g.v_adapt) * jnp.asarray(g.gamma)
+        theta = project(th + self.Ts * rate * tau, g.theta_min, g.theta_max)
 
         diag = {"z1": z1, "z2": z2, "z3": z3, "alpha2dot_c": alpha2dot_c, "u_scaled": u}
         return u_V, ArcState(theta=theta, m0b_fixed=state.m0b_fixed), diag
@@ -212,6 +213,28 @@ class ArcController:
     def estimates(self, state: ArcState):
         """The two adapted parameters shown in the figures (theta1, theta2)."""
         return state.theta[:2]
+
+
+def adaptation_schedule(xd1, gamma_hold, v_adapt):
+    """The share of the adaptation rates Gamma applied at reference speed ``xd1`` (m/s).
+
+    s = gamma_hold + (1 - gamma_hold) (1 - exp(-(xd1 / v_adapt)^2)): 1 while the reference
+    moves faster than about v_adapt, ``gamma_hold`` while it stands still, smooth between.
+
+    Why: at standstill the lumped-disturbance estimate theta2 adapts on errors that are
+    sensor noise and the valve's lag, not model error; with the paper's rate it bangs
+    between its projection bounds and the arm limit-cycles at 6-12 Hz (docs/tuning.md).
+    Lowering Gamma2 everywhere stops the cycle but loses what the adaptation is for: theta2
+    absorbs the friction break-away and the inertia mismatch during the moves (slow-p2p at
+    45 kg: 0.61 -> 1.30 mm with Gamma2 / 10). Scheduling on the *reference* speed (known,
+    noise free) slows the adaptation only when no move is demanded. The ARC's robust
+    performance does not depend on the rate (the projection keeps every estimate inside its
+    box whatever the rate; the robust feedback bounds the error for any estimate in it), so
+    the schedule keeps the design's guarantees. gamma_hold = 1 gives s = 1 exactly (the
+    paper's law, bit for bit).
+    """
+    r = xd1 / v_adapt
+    return gamma_hold + (1.0 - gamma_hold) * (1.0 - jnp.exp(-r * r))
 
 
 def project(theta, theta_min, theta_max):

@@ -79,6 +79,18 @@ def _arc_gains() -> tuple:
     )
 
 
+#: The ARC's standstill schedule of the adaptation (controllers/arc.py, adaptation_schedule);
+#: after wf in both gains pytrees (before the valve step's gains).
+_SCHEDULE = (
+    GainSpec("gamma_hold", "gamma_hold", None, "-", "share of the adaptation rates "
+             "applied while the reference stands still (1: the paper's law, always full; "
+             "0 freezes the estimates at standstill)", (1e-3, 1.0), zero_ok=True),
+    GainSpec("v_adapt", "v_adapt", None, "m/s", "reference speed above which the full "
+             "adaptation rates apply (the standstill schedule's speed scale)",
+             (2e-4, 0.05)),
+)
+
+
 _PID_GAINS = (
     GainSpec("Kp", "Kp", None, "V/m", "proportional gain on e = x1d - x", (1.0, 1e4), True),
     GainSpec("Ki", "Ki", None, "V/(m s)", "integral gain (conditional integration while "
@@ -90,7 +102,7 @@ _PID_GAINS = (
     GainSpec("wf", "wf", None, "rad/s", "reference filter bandwidth: (s + wf)^3", (5.0, 300.0)),
 )
 
-_ARC = _arc_gains()
+_ARC = _arc_gains() + _SCHEDULE
 _ARC_TUNED = ("kp", "k2s", "k3s", "gamma1", "gamma2")
 
 #: The valve-aware ARC (controllers/arc_valve.py): the ARC gains plus the extra step's.
