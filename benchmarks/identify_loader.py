@@ -88,15 +88,16 @@ def child(which: str, path: str):
         reset = True
     except OSError:
         reset = False
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     out = _ours(path) if which == "ours" else _loadtxt(path)
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     peak = _status("VmHWM") if reset else None
     if peak is None:
         peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
     if base is None:
         base = 0
-    print(json.dumps({"base": base, "peak": peak, "wall": wall, "rows": len(out), "reset": reset}))
+    print(json.dumps({"base": base, "peak": peak, "wall": wall, "cpu": cpu, "rows": len(out),
+                      "reset": reset}))
 
 
 def measure_memory(which: str, path: Path) -> dict:
@@ -168,7 +169,15 @@ def main(argv=None):
           f"{wall['loadtxt'] / wall['ours']:.2f}x, one thread {wall['loadtxt'] / wall['ours1']:.2f}x; "
           f"CPU time: one thread {cpu['loadtxt'] / cpu['ours1']:.2f}x, default threads (all "
           f"threads' CPU) {cpu['loadtxt'] / cpu['ours']:.2f}x")
-    print(json.dumps({"rows": args.rows, "bytes": size, "repeat": args.repeat,
+    fresh = {w: m["wall"] for w, m in mem.items()}
+    fresh_cpu = {w: m["cpu"] for w, m in mem.items()}
+    print(f"one load in a fresh process (the memory runs: what one identify call pays, first "
+          f"touch of the output pages included; one sample each): load_log {fresh['ours']:.3f} s "
+          f"wall / {fresh_cpu['ours']:.3f} s CPU, np.loadtxt {fresh['loadtxt']:.3f} / "
+          f"{fresh_cpu['loadtxt']:.3f} s; ratio {fresh['loadtxt'] / fresh['ours']:.2f}x wall, "
+          f"{fresh_cpu['loadtxt'] / fresh_cpu['ours']:.2f}x CPU")
+    print(json.dumps({"rows": args.rows, "fresh_process_wall_s": fresh,
+                      "fresh_process_cpu_s": fresh_cpu, "bytes": size, "repeat": args.repeat,
                       "wall_s": wall, "cpu_s": cpu,
                       "peak_over_file": {w: m["peak"] / size for w, m in mem.items()},
                       "peak_above_imports_over_file": {w: (m["peak"] - m["base"]) / size
