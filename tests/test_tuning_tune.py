@@ -94,6 +94,31 @@ def test_unchanged_gains_never_validate(spec_file):
     assert not obj["passed"] and same.loss_tuned == same.loss_initial
 
 
+def test_the_gate_judges_against_the_reference_gains(spec_file):
+    # the search starts from a set with the standstill schedule on; the gate compares with
+    # the gains the machine runs (the paper's), not with the start
+    from tuning.config import OptimiserConfig, ScenarioConfig, ValidationConfig
+    from tuning.tune import run_tuning
+
+    start = ArcGains(gamma_hold=0.05)
+    ref = io.data_path("gains_arc_paper.json")
+    scen = ScenarioConfig(experiments=("fast-p2p",), payloads_kg=(0.0,), seeds=(1,),
+                          perturbations=({},), horizon_s=0.3)
+    opt = OptimiserConfig(method="cma", iterations=1, popsize=4)
+    runs = {}
+    for key, r in (("ref", ref), ("init", None)):
+        runs[key] = run_tuning("arc1", None, start, scen, opt,
+                               validation=ValidationConfig(acceptance=spec_file,
+                                                           reference_gains=r),
+                               progress=False)
+    assert runs["ref"].provenance["reference_gains"] == str(ref)
+    assert runs["init"].provenance["reference_gains"] == "the initial gains"
+    by_hand = validate("arc1", runs["ref"].gains, io.load_gains(ref, "arc1")[1],
+                       experiments=["fast-p2p"], acceptance=spec_file)
+    assert runs["ref"].validation.loss_initial == by_hand.loss_initial
+    assert runs["init"].validation.loss_initial != runs["ref"].validation.loss_initial
+
+
 # -- the command ---------------------------------------------------------------------------
 
 def test_cli_end_to_end(tmp_path, capsys, spec_file):

@@ -207,7 +207,14 @@ class ValidationConfig:
     """The held-out gate (:func:`tuning.validate.validate`). ``payloads_kg``/``experiments``
     None: the gate's defaults; ``seed_count`` unseen seeds from 1000; ``duration_s`` None:
     each experiment's full length; ``acceptance``: an AcceptanceSpec, a path to one, or None
-    for the bundled default. ``enabled=False`` skips the gate."""
+    for the bundled default. ``enabled=False`` skips the gate.
+
+    ``reference_gains``: the gains the gate's relative criteria (chatter, saturation, no error
+    regression) and the required improvement are judged against — a gains pytree, a
+    gains.json path, or None for the tuner's initial gains. Commissioning compares with the
+    gains the machine runs today, which need not be where the search starts (the pipeline
+    starts from the paper's gains with the adaptation's standstill schedule switched on and
+    judges against the paper's gains as they are)."""
 
     enabled: bool = True
     payloads_kg: tuple | None = None
@@ -215,6 +222,7 @@ class ValidationConfig:
     seed_count: int = 2
     duration_s: float | None = None
     acceptance: object = None
+    reference_gains: object = None
 
     def __post_init__(self):
         if self.payloads_kg is not None:
@@ -231,7 +239,18 @@ class ValidationConfig:
                 "experiments": None if self.experiments is None else list(self.experiments),
                 "seed_count": self.seed_count, "duration_s": self.duration_s,
                 "acceptance": None if acc is None else (str(acc) if isinstance(acc, (str, Path))
-                                                        else type(acc).__name__)}
+                                                        else type(acc).__name__),
+                "reference_gains": _describe_gains(self.reference_gains)}
+
+
+def _describe_gains(g):
+    """A JSON-able description of a gains argument (None, a path, or a pytree's values)."""
+    if g is None:
+        return None
+    if isinstance(g, (str, Path)):
+        return str(g)
+    return {k: (list(map(float, v)) if hasattr(v, "__len__") else float(v))
+            for k, v in g._asdict().items()}
 
 
 __all__ = ["METHODS", "ScenarioConfig", "OptimiserConfig", "CheckpointConfig",

@@ -127,7 +127,7 @@ def pareto_front(controller: str = "arc1", params=None, init_gains=None,
     (``sweep[0]`` in :data:`SWEEPS`); every point validated held out. The other settings
     are :func:`tuning.tune.run_tuning`'s (``optimiser.method`` is CMA-ES whatever it says:
     the K searches share one population batch)."""
-    from .tune import CHECKPOINT_FILE, Checkpointer, _fingerprint, validate_gains
+    from .tune import reference_gains, CHECKPOINT_FILE, Checkpointer, _fingerprint, validate_gains
 
     t0 = time.perf_counter()
     kind, values = sweep[0], tuple(float(v) for v in sweep[1])
@@ -174,7 +174,8 @@ def pareto_front(controller: str = "arc1", params=None, init_gains=None,
         if validation.enabled:
             val = validation if validation.experiments is not None else \
                 dataclasses.replace(validation, experiments=tuple(exps))
-            rep = validate_gains(controller, gains, space.base, params, val, opt.weights,
+            ref, _ = reference_gains(validation, controller, space.base)
+            rep = validate_gains(controller, gains, ref, params, val, opt.weights,
                                  opt.objective, problem.sensor_params, scenarios.Ts)
             err, ratio, per, err_i, per_i = _axes(rep, exps)
             if initial is None:

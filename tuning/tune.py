@@ -376,6 +376,15 @@ def _validation_kwargs(validation: ValidationConfig, weights, objective, sensor_
     return kw
 
 
+def reference_gains(validation: ValidationConfig, controller: str, initial):
+    """(gains, description) the gate judges against: ``validation.reference_gains``, or
+    ``initial`` (the tuner's start) when that is None."""
+    if validation.reference_gains is None:
+        return initial, "the initial gains"
+    g, source = io.resolve_gains(validation.reference_gains, controller)
+    return g, source
+
+
 def validate_gains(controller: str, gains, initial_gains, params: PlantParams,
                    validation: ValidationConfig = ValidationConfig(),
                    weights: LossWeights = LossWeights(), objective: str = "mean",
@@ -499,11 +508,12 @@ def run_tuning(controller: str = "arc1", params: PlantParams | str | Path | None
 
     gains = space.gains_numpy(best_theta)
     initial = space.base  # exactly the starting gains (exp(log(g)) may differ in the last bit)
+    reference, reference_source = reference_gains(validation, controller, initial)
     report = None
     if validation.enabled:
         val = validation if validation.experiments is not None else \
             dataclasses.replace(validation, experiments=tuple(scenarios.experiments))
-        report = validate_gains(controller, gains, initial, params, val, opt.weights,
+        report = validate_gains(controller, gains, reference, params, val, opt.weights,
                                 opt.objective, sensor_params, Ts)
     wall = time.perf_counter() - t_start
     provenance = {
@@ -515,6 +525,7 @@ def run_tuning(controller: str = "arc1", params: PlantParams | str | Path | None
         "initial_loss": problem.initial_f, "final_loss": final_f, "best_iteration": best_iter,
         "skipped_iterations": int(max([r.get("skipped", 0) for r in history] or [0])),
         "tuned": list(space.names), "initial_gains": init_source,
+        "reference_gains": reference_source,
         "optimiser": opt.to_dict(), "loss_weights": opt.weights._asdict(),
         "constraints": {"limits": opt.limits.to_dict(), "values": g_final,
                         "max_violation": violation(list(g_final.values())),
@@ -556,8 +567,8 @@ def tune(controller: str = "arc1", params: PlantParams | str | Path | None = Non
          progress: bool = True, callback: Callable[[dict], None] | None = None,
          validate: bool = True, Ts: float = 1e-3, *, method: str | None = None,
          limits: Limits | None = None, acceptance=None, devices=None,
-         scenarios: ScenarioConfig | None = None, optimiser: OptimiserConfig | None = None
-         ) -> TuneResult:
+         scenarios: ScenarioConfig | None = None, optimiser: OptimiserConfig | None = None,
+         reference_gains=None) -> TuneResult:
     """The keyword interface of earlier releases over :func:`run_tuning`.
 
     Every keyword left at None keeps the default of :class:`ScenarioConfig` /
@@ -596,7 +607,7 @@ def tune(controller: str = "arc1", params: PlantParams | str | Path | None = Non
                             payloads_kg=None if heldout_payloads_kg is None
                             else tuple(heldout_payloads_kg),
                             seed_count=heldout_seed_count, duration_s=heldout_duration_s,
-                            acceptance=acceptance)
+                            acceptance=acceptance, reference_gains=reference_gains)
     return run_tuning(controller, params, init_gains, scen, optc, ckc, valc,
                       sensor_params=sensor_params, devices=devices, progress=progress,
                       callback=callback)
