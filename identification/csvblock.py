@@ -155,8 +155,8 @@ def parse_fast(buf: np.ndarray, n: int, delim: int, ncols: int) -> np.ndarray | 
         nine = n_chars == 9
         nine &= n_frac < 8  # (with 8 frac digits the ninth character is the point)
         if nine.any():
-            x9 = buf.take(end + (PAD - 9)).astype(np.uint64)
-            x9 ^= _U(0x30)
+            x9 = buf.take(end + (PAD - 9))  # bytes: the mask and the digit check stay uint8
+            x9 ^= np.uint8(0x30)
             x9 *= nine
             d |= x9
         # Columns with still longer tokens (a pressure in Pa, 12345.6789): the int digits come
