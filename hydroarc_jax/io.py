@@ -562,8 +562,8 @@ def model_block(params=None) -> dict:
         if key not in model or model[key] is None:
             continue
         v = model[key]
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or v != int(v) \
-                or not lo <= int(v) <= hi:
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) \
+                or v != int(v) or not lo <= int(v) <= hi:
             raise InputError(f"expected an integer in {lo}..{hi}, got {_short(v)}", where,
                              f"model.{key}")
         out[key] = int(v)

@@ -186,7 +186,9 @@ def test_model_block_to_plant_config(tmp_path):
     for bad, field in (({"valve_order": 3}, "model.valve_order"),
                        ({"n_substeps": 0}, "model.n_substeps"),
                        ({"valve_order": 1.5}, "model.valve_order"),
-                       ({"delay_samples": True}, "model.delay_samples")):
+                       ({"delay_samples": True}, "model.delay_samples"),
+                       ({"n_substeps": float("nan")}, "model.n_substeps"),
+                       ({"valve_order": "2"}, "model.valve_order")):
         p = _params_file(tmp_path, None, model=bad, name="bad.json")
         with pytest.raises(io.InputError) as e:
             io.plant_config_from_params(p)
