@@ -34,6 +34,28 @@ from tuning.tune import run_tuning, write_outputs
 DEMO_SCENARIOS = ScenarioConfig()
 DEMO_OPTIMISER = OptimiserConfig(method="cma", iterations=30)
 
+#: Where the demo's search starts for an ARC: the bundled (paper's) gains with the
+#: adaptation's standstill schedule switched on (``gamma_hold``, see
+#: ``controllers/arc.py: adaptation_schedule``); the paper's law cycles at standstill at
+#: 7.5-45 kg, and slowing the adaptation everywhere instead costs the slow moves.
+DEMO_GAMMA_HOLD = 0.05
+
+
+def demo_start_gains(controller: str):
+    """(start gains, reference gains) of the pipeline's tuning for ``controller``.
+
+    The reference — what the acceptance gate's relative criteria compare with — is the
+    bundled gains file as it is (the gains the machine runs before commissioning); the
+    start differs from it only by the standstill schedule (ARC controllers that tune it).
+    """
+    from hydroarc_jax.controllers.registry import controller_spec
+
+    ref = io.data_path(controller_spec(controller).default_gains_file)
+    gains = io.load_gains(ref, controller)[1]
+    if "gamma_hold" in controller_spec(controller).default_tuned:
+        return gains._replace(gamma_hold=DEMO_GAMMA_HOLD), ref
+    return gains, ref
+
 #: Held-out comparison cases of the final report: (experiment, payload kg).
 REPORT_CASES = (("fast-p2p", 0.0), ("fast-p2p", 37.5), ("sine", 22.5), ("slow-p2p", 45.0))
 EXPORT_FORMATS = {"json": "gains.json", "toml": "gains.toml", "c-header": "gains.h", "csv": "gains.csv"}
@@ -129,7 +151,10 @@ def run_pipeline(logs: Sequence | str | Path | None = None, out_dir: str | Path 
               f"{optimiser.iterations} {unit} over payloads {list(scenarios.payloads_kg)} kg, "
               f"experiments {list(scenarios.experiments)} ({scenarios.horizon_s:g} s), then "
               "the acceptance gate on held-out scenarios")
-    res = run_tuning(controller, params_file, None, scenarios, optimiser,
+    start, reference = demo_start_gains(controller)
+    if validation.reference_gains is None:
+        validation = dataclasses.replace(validation, reference_gains=reference)
+    res = run_tuning(controller, params_file, start, scenarios, optimiser,
                      CheckpointConfig(out / "tune", resume=resume), validation,
                      progress=progress)
     paths = write_outputs(res, out / "tune")
@@ -152,12 +177,14 @@ def run_pipeline(logs: Sequence | str | Path | None = None, out_dir: str | Path 
 
     # 4. tuned against the paper's gains, on the identified plant, held-out cases
     t0 = time.perf_counter()
-    _say(log, "[4/4] comparing tuned and initial gains on held-out cases")
+    _say(log, "[4/4] comparing tuned and reference gains on held-out cases")
     params = io.load_params(params_file)
+    ref_gains = io.resolve_gains(validation.reference_gains, controller)[0]
     rows, figures = [], []
     for exp, payload in report_cases:
         runs, row = {}, {"experiment": exp, "payload_kg": payload}
-        for label, gains in (("initial", res.initial_gains), ("tuned", res.gains)):
+        # "initial": the gate's reference (the bundled gains the machine runs today)
+        for label, gains in (("initial", ref_gains), ("tuned", res.gains)):
             r = simulate(controller, exp, payload, params=params, gains=gains, seed=1000)
             runs[f"{controller} {label}"] = r.series
             row[label] = r.summary

@@ -103,7 +103,7 @@ _PID_GAINS = (
 )
 
 _ARC = _arc_gains() + _SCHEDULE
-_ARC_TUNED = ("kp", "k2s", "k3s", "gamma1", "gamma2")
+_ARC_TUNED = ("kp", "k2s", "k3s", "gamma1", "gamma2", "gamma_hold", "v_adapt")
 
 #: The valve-aware ARC (controllers/arc_valve.py): the ARC gains plus the extra step's.
 _ARC_VALVE = _ARC + (
@@ -114,7 +114,8 @@ _ARC_VALVE = _ARC + (
              "predictor-corrector the derivative du_d/dt is taken along (noise filter)",
              (1.0, 500.0)),
 )
-_ARC_VALVE_TUNED = _ARC_TUNED + ("k4", "deriv_hz")
+#: (the bundled arc1v gains were tuned and validated without the standstill schedule)
+_ARC_VALVE_TUNED = ("kp", "k2s", "k3s", "gamma1", "gamma2", "k4", "deriv_hz")
 
 #: The controllers, by name, in the order the CLI lists them.
 CONTROLLERS: Mapping[str, ControllerSpec] = {
