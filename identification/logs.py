@@ -873,8 +873,9 @@ def default_threads() -> int:
     (the CPUs less the 1-minute load average), at most 4, at least 1. On a machine whose
     cores are busy, threads only fight over the GIL between numpy calls: measured on a shared
     2-core VM at load 8, two threads took 0.35 s wall and 0.29 s CPU for a 1 M-row log where
-    one took 0.24 s and 0.21 s (benchmarks/identify_loader.py); on the idle machine two
-    threads were 2.3x faster than np.loadtxt."""
+    one took 0.24 s and 0.21 s (benchmarks/identify_loader.py); in a quieter spell two
+    threads were 2.3x faster than np.loadtxt. (In a container the load average and the CPU
+    count may be the host's: set ``LoadOptions.threads`` there.)"""
     n = os.cpu_count() or 1
     try:
         busy = int(os.getloadavg()[0])
