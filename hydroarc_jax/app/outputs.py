@@ -527,7 +527,7 @@ PIPELINE_PATTERNS = ("compare_*.png", "identify/fit_*.png", "identify/validation
 def claim_tune(out, args) -> Claim:
     """``hydroarc tune``: preflight, lock and manifest of ``--out`` (call after the other input
     checks, before any computation)."""
-    inputs = tuple(getattr(args, a, None) for a in ("params", "init", "accept"))
+    inputs = tuple(getattr(args, a, None) for a in ("params", "init", "reference", "accept"))
     return claim("hydroarc tune", out, inputs=inputs, files=TUNE_FILES, patterns=TUNE_PATTERNS)
 
 

@@ -43,6 +43,9 @@ def register(sub):
                    help="export formats (json, toml, c-header, csv)")
     p.add_argument("--resume", action="store_true",
                    help="continue an interrupted tuning from OUT/tune/checkpoint.json")
+    p.add_argument("--force", action="store_true",
+                   help="tune even when the identification verdict is 'failed' (a warning "
+                        "then); without it the pipeline stops after OUT/identify and exits 1")
     options.add_out(p, required=False, default="out/pipeline")
     p.set_defaults(func=cmd_pipeline)
 
@@ -70,5 +73,6 @@ def cmd_pipeline(args) -> int:
                                                           prog="hydroarc pipeline"),
                        seeds=args.seeds,
                        experiments=[e.strip() for e in args.experiments.split(",") if e.strip()],
-                       formats=formats, resume=args.resume, method=args.method)
+                       formats=formats, resume=args.resume, method=args.method,
+                       force=args.force)
     return 0 if res.validated else 1

@@ -250,6 +250,8 @@ def run(args) -> int:
                   "judged on that first-order equivalent", file=sys.stderr)
     if args.init is not None:
         io.load_gains(args.init, controller)
+    if args.reference is not None:
+        io.load_gains(args.reference, controller)
     spec = None
     from tuning.acceptance import AcceptanceSpec
 
@@ -273,7 +275,8 @@ def run(args) -> int:
                               weights=weights, limits=limits, tuned=tuple(tuned), bounds=bounds)
         ck = CheckpointConfig(out, args.checkpoint_every, args.resume)
         val = ValidationConfig(payloads_kg=tuple(heldout), seed_count=args.heldout_seeds,
-                               duration_s=args.heldout_duration, acceptance=spec)
+                               duration_s=args.heldout_duration, acceptance=spec,
+                               reference_gains=args.reference)
     except ValueError as e:
         raise InputError(str(e)) from None
     outputs.claim_tune(out, args)  # output preflight, folder lock, manifest (app/outputs.py)
@@ -357,6 +360,10 @@ def register(sub) -> None:
     options.add_controller(p)
     p.add_argument("--init", metavar="GAINS", help="starting gains.json (default: the paper's "
                    "ARC gains / the classical PID+FF)")
+    p.add_argument("--reference", metavar="GAINS", help="the gains the acceptance gate "
+                   "judges against (chatter, saturation and error relative to them; the "
+                   "required improvement): the gains the machine runs today (default: the "
+                   "starting gains)")
     p.add_argument("--method", choices=METHODS, default=DEFAULT_METHOD,
                    help="cma: pycma CMA-ES (population as one sharded batch); adam: gradient "
                    "with an augmented Lagrangian; hybrid: CMA-ES then Adam polishing "
