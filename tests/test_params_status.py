@@ -105,14 +105,29 @@ def test_tune_passes_a_warning_params_file_with_the_warning(tmp_path):
     assert "warning:" in err and "residuals not white in 3 of 36" in err
 
 
-def test_tune_warns_that_a_second_order_valve_is_tuned_as_first_order(tmp_path):
-    path = _params_file(tmp_path, "warning", ["warning: second-order valve selected"],
+def test_tune_builds_its_truth_plant_from_the_model_block(tmp_path):
+    # identify writes the valve order it selected; the tuner and its gate simulate that
+    # valve (and the file's sub-steps), an in-memory plant keeps the default first order
+    from tuning.loss import TRUTH_CONFIG
+    from tuning.tune import truth_config
+
+    path = _params_file(tmp_path, "ok", [],
                         model={"valve_order": 2, "n_substeps": 4, "delay_samples": 1})
-    rc, _, err = check_guarantees(["tune", "--params", path, "--init",
-                                   tmp_path / "missing.json", "--out", tmp_path / "t"],
-                                  tmp_path, inputs=[path])
-    assert rc == 2
-    assert "valve of order 2" in err and "first-order" in err
+    cfg = truth_config(path)
+    assert (cfg.valve_order, cfg.n_substeps) == (2, 4)
+    assert truth_config(None) == TRUTH_CONFIG and truth_config(io.load_params()) == TRUTH_CONFIG
+
+    from tuning.config import OptimiserConfig, ScenarioConfig, ValidationConfig
+    from tuning.tune import run_tuning
+
+    scen = ScenarioConfig(experiments=("fast-p2p",), payloads_kg=(0.0,), seeds=(1,),
+                          perturbations=({},), horizon_s=0.2)
+    opt = OptimiserConfig(method="cma", iterations=1, popsize=4)
+    runs = [run_tuning("arc1", p, None, scen, opt, validation=ValidationConfig(enabled=False),
+                       progress=False) for p in (path, None)]
+    assert "second-order" in runs[0].settings["truth_plant"]
+    assert "first-order" in runs[1].settings["truth_plant"]
+    assert runs[0].initial_loss != runs[1].initial_loss   # a different plant was simulated
 
 
 # -- hydroarc pipeline (identify stubbed: the test is about the refusal) -------------------

@@ -127,7 +127,8 @@ def pareto_front(controller: str = "arc1", params=None, init_gains=None,
     (``sweep[0]`` in :data:`SWEEPS`); every point validated held out. The other settings
     are :func:`tuning.tune.run_tuning`'s (``optimiser.method`` is CMA-ES whatever it says:
     the K searches share one population batch)."""
-    from .tune import reference_gains, CHECKPOINT_FILE, Checkpointer, _fingerprint, validate_gains
+    from .tune import (CHECKPOINT_FILE, Checkpointer, _fingerprint, reference_gains,
+                       truth_config, validate_gains)
 
     t0 = time.perf_counter()
     kind, values = sweep[0], tuple(float(v) for v in sweep[1])
@@ -135,6 +136,7 @@ def pareto_front(controller: str = "arc1", params=None, init_gains=None,
         raise ValueError(f"unknown Pareto sweep {kind!r}; valid: {', '.join(SWEEPS)}")
     if len(values) < 2:
         raise ValueError("a Pareto front needs at least 2 limit values")
+    config = truth_config(params)  # the params file's model block (valve order)
     params, params_file, params_sha = io.resolve_params(params)
     init_gains, init_source = io.resolve_gains(init_gains, controller)
     opt = optimiser
@@ -144,7 +146,7 @@ def pareto_front(controller: str = "arc1", params=None, init_gains=None,
     if getattr(base_limits, SWEEPS[kind]) is None:
         base_limits = dataclasses.replace(base_limits, **{SWEEPS[kind]: values[0]})
     problem = TuningProblem.create(controller, params, space, scenarios, opt.weights,
-                                   opt.objective, base_limits, devices=devices,
+                                   opt.objective, base_limits, config=config, devices=devices,
                                    block=opt.popsize * len(values))
     limits_k = [dataclasses.replace(base_limits, **{SWEEPS[kind]: v}) for v in values]
     scale_rows = np.stack([problem.scales_for(lim) for lim in limits_k])
@@ -176,7 +178,7 @@ def pareto_front(controller: str = "arc1", params=None, init_gains=None,
                 dataclasses.replace(validation, experiments=tuple(exps))
             ref, _ = reference_gains(validation, controller, space.base)
             rep = validate_gains(controller, gains, ref, params, val, opt.weights,
-                                 opt.objective, problem.sensor_params, scenarios.Ts)
+                                 opt.objective, problem.sensor_params, scenarios.Ts, config)
             err, ratio, per, err_i, per_i = _axes(rep, exps)
             if initial is None:
                 initial = {"error_mm": err_i, "chatter_ratio": 1.0, "per_experiment": per_i}

@@ -55,6 +55,7 @@ import optax
 import hydroarc_jax
 from hydroarc_jax import io
 from hydroarc_jax.params import PlantParams, SensorParams
+from hydroarc_jax.plant import PlantConfig
 from hydroarc_jax.simulate import describe_setup
 
 from .cma_search import cma_search, coordinate_stds
@@ -363,10 +364,18 @@ def _value_and_grad(theta, base, batch, model, sensor_params, *, controller, nam
 
 # -- the tuner -----------------------------------------------------------------------------
 
-def _validation_kwargs(validation: ValidationConfig, weights, objective, sensor_params, Ts):
+def truth_config(params) -> PlantConfig:
+    """The truth plant's configuration for a params argument: the file's ``model`` block
+    (``hydroarc identify`` writes the valve order it selected) over :data:`TRUTH_CONFIG`;
+    :data:`TRUTH_CONFIG` for in-memory params or the bundled plant."""
+    return io.plant_config_from_params(params, TRUTH_CONFIG)
+
+
+def _validation_kwargs(validation: ValidationConfig, weights, objective, sensor_params, Ts,
+                       config: PlantConfig = TRUTH_CONFIG):
     kw = dict(seeds=heldout_seeds(validation.seed_count), duration=validation.duration_s,
               weights=weights, objective=objective, sensor_params=sensor_params,
-              config=TRUTH_CONFIG, Ts=Ts)
+              config=config, Ts=Ts)
     if validation.payloads_kg is not None:
         kw["payloads_kg"] = validation.payloads_kg
     if validation.experiments is not None:
@@ -388,9 +397,12 @@ def reference_gains(validation: ValidationConfig, controller: str, initial):
 def validate_gains(controller: str, gains, initial_gains, params: PlantParams,
                    validation: ValidationConfig = ValidationConfig(),
                    weights: LossWeights = LossWeights(), objective: str = "mean",
-                   sensor_params: SensorParams = SensorParams(), Ts: float = 1e-3):
-    """The held-out gate of ``validation`` on ``gains`` against ``initial_gains``."""
-    kw = _validation_kwargs(validation, weights, parse_objective(objective), sensor_params, Ts)
+                   sensor_params: SensorParams = SensorParams(), Ts: float = 1e-3,
+                   config: PlantConfig = TRUTH_CONFIG):
+    """The held-out gate of ``validation`` on ``gains`` against ``initial_gains``, on the
+    truth plant of ``config``."""
+    kw = _validation_kwargs(validation, weights, parse_objective(objective), sensor_params, Ts,
+                            config)
     return run_validation(controller, gains, initial_gains, params, **kw)
 
 
@@ -421,6 +433,7 @@ def run_tuning(controller: str = "arc1", params: PlantParams | str | Path | None
     import time
 
     t_start = time.perf_counter()
+    config = truth_config(params)  # before resolving: the file's model block
     params, params_file, params_sha = io.resolve_params(params)
     init_gains, init_source = io.resolve_gains(init_gains, controller)
     opt = optimiser
@@ -439,7 +452,7 @@ def run_tuning(controller: str = "arc1", params: PlantParams | str | Path | None
         "tuned": list(space.names),
         "bounds": {n: [lo, hi] for n, lo, hi in zip(space.names, space.lo, space.hi)},
         "sensor_params": sensor_params._asdict(),
-        "truth_plant": describe_setup(params, TRUTH_CONFIG, sensor_params, Ts),
+        "truth_plant": describe_setup(params, config, sensor_params, Ts),
         "pycma": cma_version if opt.method in ("cma", "hybrid") else None,
         "iterations": int(opt.iterations), "polish_iterations": int(opt.polish_iterations),
         "checkpoint_every": int(checkpoint.every),
@@ -451,7 +464,7 @@ def run_tuning(controller: str = "arc1", params: PlantParams | str | Path | None
                           checkpoint.resume)
 
     problem = TuningProblem.create(controller, params, space, scenarios, opt.weights,
-                                   opt.objective, opt.limits, sensor_params, TRUTH_CONFIG,
+                                   opt.objective, opt.limits, sensor_params, config,
                                    devices, block=None if opt.method == "adam" else opt.popsize)
     m = problem.cset.size
 
@@ -514,7 +527,7 @@ def run_tuning(controller: str = "arc1", params: PlantParams | str | Path | None
         val = validation if validation.experiments is not None else \
             dataclasses.replace(validation, experiments=tuple(scenarios.experiments))
         report = validate_gains(controller, gains, reference, params, val, opt.weights,
-                                opt.objective, sensor_params, Ts)
+                                opt.objective, sensor_params, Ts, config)
     wall = time.perf_counter() - t_start
     provenance = {
         "params_file": params_file, "params_sha256": params_sha,

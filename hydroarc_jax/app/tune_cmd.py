@@ -241,13 +241,7 @@ def run(args) -> int:
         # A failed identification verdict is refused (exit 2) unless --force.
         for w in io.check_params_status(args.params, force=args.force):
             print(f"hydroarc tune: warning: {w}", file=sys.stderr)
-        model = io.model_block(args.params)
-        if model.get("valve_order", 1) != 1:
-            print(f"hydroarc tune: warning: {args.params} asks for a valve of order "
-                  f"{model['valve_order']} (model.valve_order, the structure identify "
-                  "selected); the tuner's truth plant (tuning.loss.TRUTH_CONFIG) is simulated "
-                  "with a first-order valve at the file's valve_hz, so the tuned gains are "
-                  "judged on that first-order equivalent", file=sys.stderr)
+        io.model_block(args.params)  # the valve order etc. the truth plant is built with
     if args.init is not None:
         io.load_gains(args.init, controller)
     if args.reference is not None:
