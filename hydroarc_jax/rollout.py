@@ -130,10 +130,27 @@ def _median(a):
 
 
 def _init_acc(s0):
-    big = jnp.inf
-    return jnp.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, big, -big, big, -big, 0.0, 0.0, 0.0]).at[
-        jnp.array([_P1MIN, _P1MAX, _P2MIN, _P2MAX])
-    ].set(jnp.stack([s0[P1], s0[P1], s0[P2], s0[P2]]))
+    """The accumulators as a tuple of scalars (see :func:`_acc_update`)."""
+    z = jnp.zeros(())
+    return (z, z, z, z, z, z, s0[P1], s0[P1], s0[P2], s0[P2], z, z, z)
+
+
+def _acc_update(acc, **ops):
+    """A copy of the accumulator tuple with ``name=(op, value)`` applied, op one of "add",
+    "max", "min", "set"; names are the layout constants without the underscore.
+
+    Kept as a tuple of scalars rather than one array updated with ``.at[i]``: the same
+    arithmetic (so the same numbers), but reverse mode then needs no scatter, pad or
+    dynamic-update-slice kernels per step for the accumulators (issue 13: they were about a
+    fifth of the backward pass's time at batch 256).
+    """
+    acc = list(acc)
+    for name, (op, v) in ops.items():
+        i = globals()["_" + name]
+        a = acc[i]
+        acc[i] = (a + v if op == "add" else jnp.maximum(a, v) if op == "max"
+                  else jnp.minimum(a, v) if op == "min" else jnp.asarray(v, dtype=a.dtype))
+    return tuple(acc)
 
 
 #: Horizons above this many steps are checkpointed in chunks (see :func:`rollout`).
@@ -179,7 +196,8 @@ def _bounds_of(controller):
 
 def _init_hacc():
     big = jnp.inf
-    return jnp.array([0.0, 0.0, 0.0, big, -big, big, -big, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+    return tuple(jnp.asarray(v, dtype=float) for v in
+                 (0.0, 0.0, 0.0, big, -big, big, -big, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
 
 
 def rollout(controller, truth: PlantParams, state0, x_ref, noise,
@@ -255,34 +273,36 @@ def rollout(controller, truth: PlantParams, state0, x_ref, noise,
 
         e = s[X] - ref[0]
         e_ref = s[X] - xld
-        acc = acc.at[_SE2].add(e * e).at[_MAXE].max(jnp.abs(e))
-        acc = acc.at[_SER2].add(e_ref * e_ref).at[_MAXER].max(jnp.abs(e_ref))
-        acc = acc.at[_MAXU].max(jnp.abs(u_V)).at[_NSAT].add(
-            (jnp.abs(u_V) >= 0.999 * u_max).astype(float))
-        acc = acc.at[_P1MIN].min(s_new[P1]).at[_P1MAX].max(s_new[P1])
-        acc = acc.at[_P2MIN].min(s_new[P2]).at[_P2MAX].max(s_new[P2]).at[_LASTE].set(e)
         du = u_V - acc[_UPREV]
-        acc = acc.at[_DU2].add(du * du).at[_UPREV].set(u_V)
+        acc = _acc_update(
+            acc, SE2=("add", e * e), MAXE=("max", jnp.abs(e)), SER2=("add", e_ref * e_ref),
+            MAXER=("max", jnp.abs(e_ref)), MAXU=("max", jnp.abs(u_V)),
+            NSAT=("add", (jnp.abs(u_V) >= 0.999 * u_max).astype(float)),
+            P1MIN=("min", s_new[P1]), P1MAX=("max", s_new[P1]), P2MIN=("min", s_new[P2]),
+            P2MAX=("max", s_new[P2]), LASTE=("set", e), DU2=("add", du * du),
+            UPREV=("set", u_V))
 
         # settled tracking error
         kf = k.astype(float)
         st = (kf >= k_settle).astype(float)
-        hacc = hacc.at[_SSE2].add(st * e * e).at[_SMAXE].max(st * jnp.abs(e)).at[_SN].add(st)
         # hold window: command and pressure statistics, pinned estimates
         inh = (kf >= k_hold0) & (kf < k_hold1)
         h = inh.astype(float)
         big = jnp.inf
-        hacc = hacc.at[_HN].add(h).at[_HSU].add(h * u_V).at[_HSU2].add(h * u_V * u_V)
-        hacc = hacc.at[_HP1MIN].min(jnp.where(inh, s[P1], big))
-        hacc = hacc.at[_HP1MAX].max(jnp.where(inh, s[P1], -big))
-        hacc = hacc.at[_HP2MIN].min(jnp.where(inh, s[P2], big))
-        hacc = hacc.at[_HP2MAX].max(jnp.where(inh, s[P2], -big))
+        hacc = _acc_update(
+            hacc, SSE2=("add", st * e * e), SMAXE=("max", st * jnp.abs(e)), SN=("add", st),
+            HN=("add", h), HSU=("add", h * u_V), HSU2=("add", h * u_V * u_V),
+            HP1MIN=("min", jnp.where(inh, s[P1], big)),
+            HP1MAX=("max", jnp.where(inh, s[P1], -big)),
+            HP2MIN=("min", jnp.where(inh, s[P2], big)),
+            HP2MAX=("max", jnp.where(inh, s[P2], -big)))
         if bounds is not None:
             lo, hi, active = bounds
             th = controller.estimates(ctrl)
             tol = 1e-9 * (hi - lo)
             at = ((th <= lo + tol) | (th >= hi - tol)).astype(float) * active
-            hacc = hacc.at[_HPIN].add(h * jnp.sum(at) / jnp.maximum(jnp.sum(active), 1.0))
+            hacc = _acc_update(
+                hacc, HPIN=("add", h * jnp.sum(at) / jnp.maximum(jnp.sum(active), 1.0)))
         if spectrum:
             # Goertzel bank over 1 s segments of the window; a segment's power is added at its
             # last sample, with the segment mean removed (DFT(u - mean) = DFT(u) - mean DFT(1)).
@@ -299,8 +319,7 @@ def rollout(controller, truth: PlantParams, state0, x_ref, noise,
             adv = (inh & ~last).astype(float)  # advance; keep outside; reset at a segment end
             keep = 1.0 - h
             bank = (adv * g + keep * s1, adv * s1 + keep * s2, power)
-            hacc = hacc.at[_HSEG].set((1.0 - fl) * seg_sum)
-            hacc = hacc.at[_HNSEG].add(fl)
+            hacc = _acc_update(hacc, HSEG=("set", (1.0 - fl) * seg_sum), HNSEG=("add", fl))
 
         out = None
         if record:
