@@ -155,6 +155,18 @@ def test_population_batch_equals_one_by_one(tiny_problem):
     assert prob.initial_f == pytest.approx(float(ev["f"][0]))
 
 
+def test_relative_limits_from_reference_gains(tiny_problem):
+    # a search that starts elsewhere (here kp 25, the schedule on) takes its relative limits
+    # from the reference gains (the gate's): equal to a problem that starts at the reference
+    start = ArcGains(kp=25.0, gamma_hold=0.05)
+    space = GainSpace.create("arc1", start)
+    prob = TuningProblem.create("arc1", PARAMS, space, TINY, block=POP, reference=ArcGains())
+    np.testing.assert_array_equal(prob.reference, tiny_problem.reference)
+    own = TuningProblem.create("arc1", PARAMS, space, TINY, block=POP)
+    assert not np.array_equal(own.reference, tiny_problem.reference)
+    assert prob.initial_f == own.initial_f  # the start's objective is still the start's
+
+
 def test_the_tuner_sees_standstill():
     """On a horizon that holds still after the move, the paper's gains violate the
     standstill limit at 45 kg (their 7 Hz limit cycle) and a ten times slower theta2

@@ -145,9 +145,11 @@ def pareto_front(controller: str = "arc1", params=None, init_gains=None,
     base_limits = opt.limits
     if getattr(base_limits, SWEEPS[kind]) is None:
         base_limits = dataclasses.replace(base_limits, **{SWEEPS[kind]: values[0]})
+    ref_for_limits = (None if validation.reference_gains is None
+                      else reference_gains(validation, controller, None)[0])
     problem = TuningProblem.create(controller, params, space, scenarios, opt.weights,
                                    opt.objective, base_limits, config=config, devices=devices,
-                                   block=opt.popsize * len(values))
+                                   block=opt.popsize * len(values), reference=ref_for_limits)
     limits_k = [dataclasses.replace(base_limits, **{SWEEPS[kind]: v}) for v in values]
     scale_rows = np.stack([problem.scales_for(lim) for lim in limits_k])
     settings = {"controller": controller, "params_sha256": params_sha,

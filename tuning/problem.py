@@ -16,6 +16,7 @@ same shapes (tests, a benchmark's methods, resumed runs) compile once.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from functools import lru_cache, partial
 
@@ -166,12 +167,16 @@ class TuningProblem:
                scenarios: ScenarioConfig = ScenarioConfig(), weights: LossWeights = LossWeights(),
                objective: str = "mean", limits: Limits = Limits(),
                sensor_params: SensorParams = SensorParams(), config: PlantConfig = TRUTH_CONFIG,
-               devices=None, block: int | None = None) -> "TuningProblem":
+               devices=None, block: int | None = None,
+               reference=None) -> "TuningProblem":
         """Build the batch and the constraint structure, and evaluate the initial gains once
         (the reference of the relative limits). ``block``: the population size the forward
         evaluator is compiled for (every forward call is padded to a multiple of it, so the
         reference, every generation and the final check share one program); None: the
-        problem is for the gradient, and the reference comes from a gradient evaluation."""
+        problem is for the gradient, and the reference comes from a gradient evaluation.
+        ``reference``: a gains pytree the relative limits (chatter, saturation, error
+        no-regression) are taken from instead of the start — the gate's reference gains, so
+        the search and the gate measure "no worse" against the same gains."""
         batch, labels = build_batch(params, scenarios)
         hold_s = {e: hold_seconds(e, scenarios.horizon_s, scenarios.Ts)
                   for e in scenarios.experiments}
@@ -185,14 +190,21 @@ class TuningProblem:
                              parse_objective(objective), limits, cset, sensor_params, config,
                              batch_mesh(devices), np.ones(cset.size), np.ones(cset.size),
                              float("nan"), hold_s, int(block or 1))
-        theta0 = space.initial_theta()
-        if block is not None:
-            ev = prob.evaluate(theta0[None, :], np.ones((1, cset.size)))
-            stats, f0 = np.asarray(ev["stats"][0]), float(ev["f"][0])
-        else:  # g = stats / 1 - 1 at lam = 0
-            (_, aux), _ = prob.value_and_grad(theta0, np.zeros(cset.size), 1.0,
-                                              np.ones(cset.size))
-            stats, f0 = np.asarray(aux["g"]) + 1.0, float(aux["f"])
+        def stats_at(p):
+            theta0 = p.space.initial_theta()
+            if block is not None:
+                ev = p.evaluate(theta0[None, :], np.ones((1, cset.size)))
+                return np.asarray(ev["stats"][0]), float(ev["f"][0])
+            # g = stats / 1 - 1 at lam = 0
+            (_, aux), _ = p.value_and_grad(theta0, np.zeros(cset.size), 1.0, np.ones(cset.size))
+            return np.asarray(aux["g"]) + 1.0, float(aux["f"])
+
+        stats, f0 = stats_at(prob)
+        if reference is not None:
+            # the same compiled program: the untuned gains (base) are an argument, not static
+            ref_base = type(space.base)(*(np.asarray(v, dtype=float) for v in reference))
+            ref_space = dataclasses.replace(space, base=ref_base)
+            stats = stats_at(dataclasses.replace(prob, space=ref_space))[0]
         prob.reference = stats
         prob.scale = scales(cset, limits, prob.reference)
         prob.initial_f = f0

@@ -457,15 +457,21 @@ def run_tuning(controller: str = "arc1", params: PlantParams | str | Path | None
         "iterations": int(opt.iterations), "polish_iterations": int(opt.polish_iterations),
         "checkpoint_every": int(checkpoint.every),
     }
+    if validation.reference_gains is not None:  # (absent: fingerprints of earlier releases)
+        settings["reference_gains"] = validation.to_dict()["reference_gains"]
     fingerprint = _fingerprint(settings)
     ck = None
     if checkpoint.out_dir is not None:
         ck = Checkpointer(Path(checkpoint.out_dir) / CHECKPOINT_FILE, fingerprint, settings,
                           checkpoint.resume)
 
+    # the relative limits of the search are against the gate's reference gains
+    ref_for_limits = (None if validation.reference_gains is None
+                      else reference_gains(validation, controller, None)[0])
     problem = TuningProblem.create(controller, params, space, scenarios, opt.weights,
                                    opt.objective, opt.limits, sensor_params, config,
-                                   devices, block=None if opt.method == "adam" else opt.popsize)
+                                   devices, block=None if opt.method == "adam" else opt.popsize,
+                                   reference=ref_for_limits)
     m = problem.cset.size
 
     def step(theta, lam, mu):
