@@ -141,8 +141,8 @@ def run_pipeline(logs: Sequence | str | Path | None = None, out_dir: str | Path 
         io.write_atomic(result.report, stopped_markdown(result, ident))
         _say(log, f"stopped before tuning: the identification verdict is 'failed' "
                   f"({'; '.join(ident.reasons) or 'no reasons recorded'}); see "
-                  f"{out / 'identify' / 'report.md'} (run_pipeline(..., force=True) tunes "
-                  "anyway)")
+                  f"{out / 'identify' / 'report.md'} (--force, or run_pipeline(..., force=True), "
+                  "tunes anyway)")
         return result
 
     # 2. tuning (+ the validation gate on held-out payloads and seeds)
@@ -209,8 +209,8 @@ def stopped_markdown(result: PipelineResult, ident) -> str:
     """report.md of a pipeline stopped after a failed identification."""
     lines = ["# hydroarc pipeline report", "",
              "**Stopped after the identify stage: the identification verdict is `failed`**, so "
-             "nothing was tuned, validated or exported (`run_pipeline(..., force=True)` tunes "
-             "on these parameters anyway).", "",
+             "nothing was tuned, validated or exported (`hydroarc pipeline --force` or "
+             "`run_pipeline(..., force=True)` tunes on these parameters anyway).", "",
              f"Parameters: `identify/{Path(result.params_file).name}`; fit report: "
              "`identify/report.md`.", "", "Reasons recorded in the parameter file:", ""]
     lines += [f"- {r}" for r in (ident.reasons or ["(none recorded)"])]
