@@ -40,6 +40,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.ad_checkpoint import checkpoint_name
 
 from . import plant, sensors
 from .numerics import safe_sqrt
@@ -169,6 +170,64 @@ def _checkpoint_chunk(n: int) -> int:
     return 1
 
 
+#: Name of the residuals the checkpointed scan body keeps (see :func:`_plant_step`).
+_SAVED = "hydroarc_rollout_plant"
+
+
+def _plant_step(s, u_V, Ts, truth: PlantParams, config: PlantConfig):
+    """``plant.step`` (the same operations) for ``rollout(checkpoint=True)``.
+
+    The checkpointed scan body keeps, besides its input carry, the state at the start of
+    each RK4 sub-step and the new state (both named :data:`_SAVED`; 30 floats per scenario
+    and period). Reverse mode then runs each sub-step's vjp (which recomputes that sub-step's
+    four stages) straight from the stored sub-step states: the plant's forward integration of
+    the period is not repeated in the backward pass, as it is with a plain
+    ``jax.checkpoint`` of the body (``checkpoint="recompute"``). Issue 13: 0.89-0.92x the
+    gradient's time at batch 256, equal gradients to 1e-15 relative."""
+    u_c = jnp.clip(u_V, -truth.u_max, truth.u_max)
+    dt = Ts / config.n_substeps
+    c = _substeps(plant._unpack(s), u_c, truth, dt, config)
+    new = jnp.stack(c)
+    if config.valve_order == 0:
+        new = new.at[XV].set(u_c)
+    return checkpoint_name(new, _SAVED)
+
+
+@partial(jax.custom_vjp, nondiff_argnums=(3, 4))
+def _substeps(c, u, truth, dt, config):
+    """The RK4 sub-steps of one period on the state's components (as in ``plant.step``)."""
+    sub = lambda cc, _: (plant._rk4_components(cc, u, dt, truth, config), None)
+    return jax.lax.scan(sub, c, None, length=config.n_substeps)[0]
+
+
+def _substeps_fwd(c, u, truth, dt, config):
+    """Forward rule: the same sub-steps, keeping the state at the start of each one."""
+    sub = lambda cc, _: (plant._rk4_components(cc, u, dt, truth, config), cc)
+    c_new, inputs = jax.lax.scan(sub, c, None, length=config.n_substeps)
+    return c_new, (checkpoint_name(inputs, _SAVED), u, truth)
+
+
+def _substeps_bwd(dt, config, res, ct):
+    """Backward rule: the sub-steps' vjps in reverse order from the stored sub-step states
+    (cotangents for the state, the command and the truth plant's parameters)."""
+    inputs, u, truth = res
+
+    def back(carry, c_k):
+        ct_c, ct_u, ct_tr = carry
+        _, vjp = jax.vjp(lambda cc, uu, tr: plant._rk4_components(cc, uu, dt, tr, config),
+                         c_k, u, truth)
+        d_c, d_u, d_tr = vjp(ct_c)
+        return (d_c, ct_u + d_u, jax.tree_util.tree_map(jnp.add, ct_tr, d_tr)), None
+
+    zero_tr = jax.tree_util.tree_map(jnp.zeros_like, truth)
+    (ct_c, ct_u, ct_tr), _ = jax.lax.scan(back, (tuple(ct), jnp.zeros_like(u), zero_tr),
+                                          inputs, reverse=True)
+    return ct_c, ct_u, ct_tr
+
+
+_substeps.defvjp(_substeps_fwd, _substeps_bwd)
+
+
 def within_limits(state, params: PlantParams):
     """The rollout counts as diverged once the state leaves these physical limits."""
     ok = jnp.all(jnp.isfinite(state))
@@ -202,7 +261,7 @@ def _init_hacc():
 
 def rollout(controller, truth: PlantParams, state0, x_ref, noise,
             sensor_params: SensorParams = SensorParams(), config: PlantConfig = PlantConfig(),
-            record: bool = True, checkpoint: bool = False, hold=None,
+            record: bool = True, checkpoint: bool | str = False, hold=None,
             settle_s=SETTLE_S, spectrum: bool | None = None):
     """Simulate the closed loop.
 
@@ -216,6 +275,11 @@ def rollout(controller, truth: PlantParams, state0, x_ref, noise,
       checkpoint: wrap the scan body in ``jax.checkpoint`` so reverse-mode differentiation
         stores only the small carry per step and recomputes the step on the way back
         (memory O(T * carry) instead of O(T * every intermediate), about one extra forward).
+        ``True`` also keeps the plant's sub-step states (:func:`_plant_step`), so the
+        backward pass does not integrate the plant again; ``"recompute"`` is the plain
+        checkpoint (the previous behaviour, kept for comparison). Both give the same
+        numbers; neither supports forward-mode differentiation through the rollout with
+        ``True`` (a ``custom_vjp`` inside): use ``False`` or ``"recompute"`` for jvp/jacfwd.
       hold: (t_start, t_end) of the standstill window in seconds (traceable scalars, so a
         batch can give each scenario its own); None: :func:`default_hold_window` of x_ref.
         ``(inf, inf)`` turns the window off.
@@ -226,6 +290,8 @@ def rollout(controller, truth: PlantParams, state0, x_ref, noise,
 
     Returns (series or None, Metrics). Pure; jit and vmap it (see :func:`rollout_jit`).
     """
+    if checkpoint not in (False, True, "recompute"):
+        raise ValueError(f"checkpoint must be True, False or 'recompute', not {checkpoint!r}")
     Ts = controller.Ts
     sp = sensor_params
     sens0 = sensors.init(state0, noise[0], sp)
@@ -234,6 +300,7 @@ def rollout(controller, truth: PlantParams, state0, x_ref, noise,
     refs = filter_sequence(controller.reference_init(ctrl0, y0), x_ref, controller.gains.wf, Ts)
     n = x_ref.shape[0]
     u_max = truth.u_max
+    stored = bool(checkpoint) and checkpoint != "recompute"
     spectrum = (not checkpoint) if spectrum is None else bool(spectrum)
     if hold is None:
         hold = default_hold_window(x_ref, Ts)
@@ -259,7 +326,8 @@ def rollout(controller, truth: PlantParams, state0, x_ref, noise,
         # the plant never sees a non-finite command (a NaN would reach the gradient through
         # the discarded branch); the step is flagged and frozen below instead
         u_V = jnp.where(u_ok, u_raw, 0.0)
-        s_new = plant.step(s, u_V, Ts, truth, config)
+        s_new = (_plant_step(s, u_V, Ts, truth, config) if stored
+                 else plant.step(s, u_V, Ts, truth, config))
 
         # Divergence: flag the first bad step, record why, and freeze everything from there.
         cause_now = jnp.where(~u_ok, 1, jnp.where(~jnp.all(jnp.isfinite(s_new)), 2,
@@ -328,7 +396,10 @@ def rollout(controller, truth: PlantParams, state0, x_ref, noise,
                              th[0], th[1], y[1]])
         return (s_new, sens_new, ctrl_new, acc, div_step, cause, hacc, bank), out
 
-    if checkpoint:
+    if stored:
+        body = jax.checkpoint(body, prevent_cse=False,
+                              policy=jax.checkpoint_policies.save_only_these_names(_SAVED))
+    elif checkpoint:
         body = jax.checkpoint(body, prevent_cse=False)
     bank0 = (jnp.zeros(nb),) * 3 if spectrum else ()
     carry0 = (state0, sens0, ctrl0, _init_acc(state0), jnp.array(-1), jnp.array(0),
