@@ -308,7 +308,10 @@ def _tuner_objective(params, names=None):
 
 
 def worker_gradient(a) -> dict:
-    """Batch-256 tuning loss: compile times, forward and gradient times (1 device)."""
+    """Batch-256 tuning loss: compile times, forward and gradient times (1 device). The
+    gradient the tuner runs (``checkpoint=True``: sub-step states kept) and the plain
+    checkpoint of the scan body (``"recompute"``, before issue 13) are compiled and timed
+    side by side, interleaved, in this one process."""
     jax = _setup(1)
 
     params, batch = _tuning_batch(("fast-p2p", "sine"), a.horizon, n_seeds=a.grad_batch // 8)
@@ -316,26 +319,41 @@ def worker_gradient(a) -> dict:
     n = int(batch.noise.shape[0])
     T = int(batch.noise.shape[1])
     fwd = jax.jit(loss)
-    vg = jax.jit(jax.value_and_grad(loss))
     t = time.perf_counter()
     fwd_c = fwd.lower(theta0, batch).compile()
     t_cf = time.perf_counter() - t
-    t = time.perf_counter()
-    vg_c = vg.lower(theta0, batch).compile()
-    t_cg = time.perf_counter() - t
+    variants = {"stored": True, "recompute": "recompute"}
+    comp, t_cg = {}, {}
+    for k, ck in variants.items():
+        vg = jax.jit(jax.value_and_grad(lambda th, b, ck=ck: loss(th, b, checkpoint=ck)))
+        t = time.perf_counter()
+        comp[k] = vg.lower(theta0, batch).compile()
+        t_cg[k] = time.perf_counter() - t
     _timed(fwd_c, theta0, batch)
-    _timed(vg_c, theta0, batch)
-    tf, tg = [], []
+    for c in comp.values():
+        _timed(c, theta0, batch)
+    tf, tg = [], {k: [] for k in comp}
     for _ in range(a.repeats):
         tf.append(_timed(fwd_c, theta0, batch)[0])
-        tg.append(_timed(vg_c, theta0, batch)[0])
-    value, grad = vg_c(theta0, batch)
+        for k, c in comp.items():
+            tg[k].append(_timed(c, theta0, batch)[0])
+    value, grad = comp["stored"](theta0, batch)
+    value_r, grad_r = comp["recompute"](theta0, batch)
+    jnp = jax.numpy
     return {"batch": n, "T": T, "horizon_s": a.horizon, "experiments": ["fast-p2p", "sine"],
-            "tuned": list(names), "compile_forward_s": t_cf, "compile_gradient_s": t_cg,
-            "forward_s": tf, "gradient_s": tg, "ratio_best": min(tg) / min(tf),
+            "tuned": list(names), "compile_forward_s": t_cf,
+            "compile_gradient_s": t_cg["stored"], "compile_gradient_recompute_s": t_cg["recompute"],
+            "forward_s": tf, "gradient_s": tg["stored"], "gradient_recompute_s": tg["recompute"],
+            "ratio_best": min(tg["stored"]) / min(tf),
+            "ratio_recompute_best": min(tg["recompute"]) / min(tf),
+            "ratio_per_round": [g / f for g, f in zip(tg["stored"], tf)],
+            "ratio_recompute_per_round": [g / f for g, f in zip(tg["recompute"], tf)],
+            "stored_over_recompute_per_round": [g / r for g, r in zip(tg["stored"], tg["recompute"])],
             "loss": float(value), "gradient": [float(g) for g in grad],
-            "gradient_finite": bool(jax.numpy.all(jax.numpy.isfinite(grad))),
-            "checkpoint": True}
+            "gradient_max_rel_diff_vs_recompute": float(
+                jnp.max(jnp.abs(grad - grad_r)) / jnp.max(jnp.abs(grad_r))),
+            "gradient_finite": bool(jnp.all(jnp.isfinite(grad))),
+            "checkpoint": True, "load_after": _load()}
 
 
 def worker_memory(a) -> dict:
@@ -498,6 +516,12 @@ def _print_table(r: dict):
               f"{min(g['forward_s']):.2f} s, gradient {min(g['gradient_s']):.2f} s (x"
               f"{g['ratio_best']:.2f}); compile forward {g['compile_forward_s']:.1f} s, "
               f"gradient {g['compile_gradient_s']:.1f} s")
+        if "gradient_recompute_s" in g:
+            print(f"  plain checkpoint (recompute, before issue 13): gradient "
+                  f"{min(g['gradient_recompute_s']):.2f} s (x{g['ratio_recompute_best']:.2f}); "
+                  "stored/recompute per round " + " ".join(
+                      f"{x:.3f}" for x in g["stored_over_recompute_per_round"])
+                  + f"; max rel. gradient difference {g['gradient_max_rel_diff_vs_recompute']:.1e}")
     if "memory" in r:
         m = r["memory"]
         print(f"gradient through sine {m['T'] / 1000:.0f} s, batch {m['batch']}: peak RSS "
