@@ -423,8 +423,8 @@ def _hydroarc(args: list[str], env: dict) -> float:
 
 
 def group_cli(repeats: int) -> dict:
-    """CLI wall times: ``--help``; ``simulate --duration 0.5`` first call (empty cache), then
-    cached and uncached calls interleaved."""
+    """CLI wall times: ``--help``; ``export`` of the paper gains to JSON; ``simulate
+    --duration 0.5`` first call (empty cache), then cached and uncached calls interleaved."""
     import tempfile
 
     with tempfile.TemporaryDirectory() as tmp:
@@ -434,10 +434,13 @@ def group_cli(repeats: int) -> dict:
         env.pop("HYDROARC_COMPILE_CACHE", None)
         sim = ["simulate", "--duration", "0.5", "--out", str(Path(tmp) / "sim")]
         out = {"load_before": _load(), "help_s": [], "simulate_cached_s": [],
-               "simulate_uncached_s": []}
+               "simulate_uncached_s": [], "export_json_s": []}
         out["simulate_first_s"] = _hydroarc(sim, env)
+        export = ["export", str(ROOT / "data" / "gains_arc_paper.json"), "--format", "json",
+                  "--force", "--out", str(Path(tmp) / "gains_export.json")]
         for _ in range(repeats):
             out["help_s"].append(_hydroarc(["--help"], env))
+            out["export_json_s"].append(_hydroarc(export, env))
             out["simulate_uncached_s"].append(_hydroarc(["--no-compile-cache", *sim], env))
             out["simulate_cached_s"].append(_hydroarc(sim, env))
         out["load_after"] = _load()
@@ -473,6 +476,8 @@ def _summary(r: dict) -> dict:
     if c:
         s["cli_help_s"] = min(c["help_s"])
         s["cli_simulate_repeat_s"] = min(c["simulate_cached_s"])
+        if c.get("export_json_s"):
+            s["cli_export_json_s"] = min(c["export_json_s"])
         s["cli_cache_speedup"] = c["cache_speedup_best"]
     m = r.get("memory")
     if m:
@@ -489,6 +494,7 @@ TARGETS = {
     "gradient_over_forward": ("<=", 4.0), "jax_ndev_over_1dev": (">=", 1.6),
     "compile_gradient_s": ("<=", 10.0), "peak_rss_gradient_sine_gb": ("<=", 2.0),
     "cli_help_s": ("<=", 1.0), "cli_simulate_repeat_s": ("<=", 4.0),
+    "cli_export_json_s": ("<=", 1.0),
 }
 
 
@@ -534,6 +540,8 @@ def _print_table(r: dict):
               f"{d['max_rel_diff_max_error']:.2e}")
     if "cli" in r:
         c = r["cli"]
+        if c.get("export_json_s"):
+            print(f"\nCLI: export to JSON {min(c['export_json_s']):.2f} s")
         print(f"\nCLI: --help {min(c['help_s']):.2f} s; simulate --duration 0.5: first "
               f"{c['simulate_first_s']:.1f} s, repeated {min(c['simulate_cached_s']):.1f} s "
               f"(cache) vs {min(c['simulate_uncached_s']):.1f} s (--no-compile-cache); load "
