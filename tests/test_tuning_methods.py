@@ -167,6 +167,30 @@ def test_relative_limits_from_reference_gains(tiny_problem):
     assert prob.initial_f == own.initial_f  # the start's objective is still the start's
 
 
+def test_experiments_with_their_own_horizons():
+    # fast-p2p cut to 0.3 s and the sine to 0.5 s: two vmapped groups, joined before the
+    # loss; the mean objective is the mean of the two one-experiment problems' objectives,
+    # in both evaluators
+    space = GainSpace.create("arc1", ArcGains())
+    scen = dataclasses.replace(TINY, experiments=("fast-p2p", "sine"),
+                               horizons_by_experiment={"sine": 0.5})
+    assert scen.horizon_for("sine") == 0.5 and scen.horizon_for("fast-p2p") == 0.3
+    both = TuningProblem.create("arc1", PARAMS, space, scen, block=POP)
+    assert len(both.batch) == 2 and [b.x_ref.shape[1] for b in both.batch] == [300, 500]
+    singles = [TuningProblem.create("arc1", PARAMS, space, dataclasses.replace(
+        TINY, experiments=(e,), horizon_s=h), block=POP) for e, h in (("fast-p2p", 0.3),
+                                                                     ("sine", 0.5))]
+    th = space.initial_theta()
+    f_both = float(both.evaluate(th[None, :])["f"][0])
+    f_each = [float(p.evaluate(th[None, :])["f"][0]) for p in singles]
+    assert f_both == pytest.approx(np.mean(f_each), rel=1e-12)
+    grad_prob = TuningProblem.create("arc1", PARAMS, space, scen)
+    (_, aux), grad = grad_prob.value_and_grad(th, np.zeros(grad_prob.cset.size), 1.0)
+    assert float(aux["f"]) == pytest.approx(f_both, rel=1e-12) and np.all(np.isfinite(grad))
+    with pytest.raises(ValueError, match="not a tuning experiment"):
+        dataclasses.replace(TINY, horizons_by_experiment={"sine": 1.0})
+
+
 def test_the_tuner_sees_standstill():
     """On a horizon that holds still after the move, the paper's gains violate the
     standstill limit at 45 kg (their 7 Hz limit cycle) and a ten times slower theta2
@@ -278,7 +302,9 @@ def test_pareto_front_pick_and_repick(tmp_path):
     assert pick(res, "min-error") is lo
     assert pick(res, "min-chatter") is min(res.points, key=lambda p: p.chatter_ratio)
     assert pick(res, "knee").on_front
-    assert pick(res, f"chatter<={max(p.chatter_ratio for p in res.points):.6f}") is lo
+    # (rounded up: a limit printed with 6 decimals must not fall below the largest ratio)
+    top = math.ceil(max(p.chatter_ratio for p in res.points) * 1e6) / 1e6
+    assert pick(res, f"chatter<={top:.6f}") is lo
     with pytest.raises(ValueError, match="no validated point"):
         pick(res, "chatter<=0.0001")
     for bad in ("fastest", "chatter<=x"):

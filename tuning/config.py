@@ -64,7 +64,11 @@ class ScenarioConfig:
     ``seeds``: an int N (seeds 0..N-1) or a sequence. ``perturbations``: the plant
     variants, each {field: multiplier} (``{}`` the nominal plant; see :func:`corners` for
     the nominal/all-low/all-high set of a relative half-width). ``payloads_by_experiment``:
-    {experiment: payloads} to give some experiments other payloads than ``payloads_kg``."""
+    {experiment: payloads} to give some experiments other payloads than ``payloads_kg``;
+    ``horizons_by_experiment``: {experiment: seconds} to give some experiments another
+    horizon than ``horizon_s`` (None: the experiment's full length). Experiments of one
+    horizon form one vmapped group; the groups' metrics are joined before the loss and the
+    constraints (a long sine beside short moves costs its own length, not everyone's)."""
 
     experiments: tuple = DEFAULT_TRAIN_EXPERIMENTS
     payloads_kg: tuple = DEFAULT_TRAIN_PAYLOADS_KG
@@ -73,6 +77,7 @@ class ScenarioConfig:
     horizon_s: float = 4.0
     payloads_by_experiment: tuple = ()
     Ts: float = 1e-3
+    horizons_by_experiment: tuple = ()
 
     def __post_init__(self):
         set_ = lambda k, v: object.__setattr__(self, k, v)
@@ -88,6 +93,15 @@ class ScenarioConfig:
         pbe = pbe.items() if isinstance(pbe, Mapping) else pbe
         set_("payloads_by_experiment",
              tuple((str(e), tuple(float(p) for p in ps)) for e, ps in pbe))
+        hbe = self.horizons_by_experiment
+        hbe = hbe.items() if isinstance(hbe, Mapping) else hbe
+        set_("horizons_by_experiment",
+             tuple((str(e), None if h is None else float(h)) for e, h in hbe))
+        for e, h in self.horizons_by_experiment:
+            if e not in self.experiments:
+                raise ValueError(f"a horizon given for {e!r}, which is not a tuning experiment")
+            if h is not None and not h > 0:
+                raise ValueError(f"the horizon of {e!r} must be > 0, got {h}")
         if not self.experiments:
             raise ValueError("at least one experiment is needed")
         for e in self.experiments:
@@ -109,12 +123,19 @@ class ScenarioConfig:
     def payloads_for(self, experiment: str) -> tuple:
         return dict(self.payloads_by_experiment).get(experiment, self.payloads_kg)
 
+    def horizon_for(self, experiment: str):
+        """The horizon (s) ``experiment`` is cut to (None: its full length)."""
+        return dict(self.horizons_by_experiment).get(experiment, self.horizon_s)
+
     def to_dict(self) -> dict:
         return {"experiments": list(self.experiments), "payloads_kg": list(self.payloads_kg),
                 "seeds": list(self.seeds), "perturbations": self.perturbation_dicts,
                 "horizon_s": float(self.horizon_s),
                 "payloads_by_experiment": {e: list(p) for e, p in self.payloads_by_experiment},
-                "Ts": self.Ts}
+                "Ts": self.Ts,
+                # only when set: the fingerprints of earlier checkpoints stay valid
+                **({"horizons_by_experiment": dict(self.horizons_by_experiment)}
+                   if self.horizons_by_experiment else {})}
 
 
 @dataclass(frozen=True)

@@ -53,19 +53,37 @@ def hold_seconds(experiment: str, horizon_s: float | None, Ts: float = 1e-3) -> 
 
 
 def build_batch(params: PlantParams, scen: ScenarioConfig):
-    """The training batch of ``scen`` (experiments may have their own payload lists):
-    one :class:`ScenarioBatch` and its labels, in experiment order."""
+    """The training batch of ``scen`` (experiments may have their own payload lists and
+    horizons) and its labels: one :class:`ScenarioBatch` when every experiment has the same
+    horizon, else a tuple of them, one per horizon (rows of one group share a length, so
+    they vmap), the labels in the same order as the groups' rows."""
     perts = scen.perturbation_dicts
-    parts = [make_batch(params, [e], scen.payloads_for(e), scen.seeds, perts, scen.horizon_s,
-                        scen.Ts) for e in scen.experiments]
-    labels = [lab for _, labs in parts for lab in labs]
-    batch = jax.tree_util.tree_map(lambda *a: jnp.concatenate(a), *[b for b, _ in parts])
-    return batch, labels
+    groups: dict = {}
+    for e in scen.experiments:
+        groups.setdefault(scen.horizon_for(e), []).append(e)
+    batches, labels = [], []
+    for horizon, exps in groups.items():
+        parts = [make_batch(params, [e], scen.payloads_for(e), scen.seeds, perts, horizon,
+                            scen.Ts) for e in exps]
+        labels += [lab for _, labs in parts for lab in labs]
+        batches.append(jax.tree_util.tree_map(lambda *a: jnp.concatenate(a),
+                                              *[b for b, _ in parts]))
+    return (batches[0] if len(batches) == 1 else tuple(batches)), labels
+
+
+def _groups(batch) -> tuple:
+    """The batch as a tuple of same-length groups (one group: the batch itself)."""
+    return (batch,) if isinstance(batch, ScenarioBatch) else tuple(batch)
+
+
+def _join(trees):
+    return jax.tree_util.tree_map(lambda *a: jnp.concatenate(a), *trees)
 
 
 def _one_gain_metrics(theta, base, model, sp, batch, *, controller, names, config, Ts,
                       checkpoint, spectrum):
-    """Metrics (N,) of one gain vector over a scenario batch (vmapped over scenarios)."""
+    """Metrics (N,) of one gain vector over a scenario batch (vmapped over scenarios; a
+    tuple of groups is vmapped group by group and joined)."""
     gains = gains_from_theta(theta, base, names)
     ctrl = make_controller(controller, gains, model, Ts=Ts)
 
@@ -73,12 +91,13 @@ def _one_gain_metrics(theta, base, model, sp, batch, *, controller, names, confi
         return rollout(ctrl, truth, s0, x_ref, noise, sp, config, record=False,
                        checkpoint=checkpoint, spectrum=spectrum)[1]
 
-    return jax.vmap(one)(batch.truth, batch.state0, batch.x_ref, batch.noise)
+    return _join([jax.vmap(one)(b.truth, b.state0, b.x_ref, b.noise) for b in _groups(batch)])
 
 
 def _summarise(m, batch, n, *, weights, objective, cset, scale, osc):
     m = jax.tree_util.tree_map(lambda a: a[:n], m)
-    losses = per_scenario_loss(m, batch.truth.Ps[:n], weights)
+    Ps = jnp.concatenate([b.truth.Ps for b in _groups(batch)])
+    losses = per_scenario_loss(m, Ps[:n], weights)
     f = aggregate(losses, objective)
     g = constraint_values(m, cset, scale, osc)
     return f, g, m
@@ -106,8 +125,11 @@ def _population_runner(controller, names, weights, objective, cset, osc, config,
 
 
 @lru_cache(maxsize=32)
-def _al_value_and_grad(controller, names, weights, objective, cset, osc, config, Ts, mesh):
-    """jit((theta, lam, mu, scale, base, model, sp, batch) -> ((L, aux), dL/dtheta))."""
+def _al_value_and_grad(controller, names, weights, objective, cset, osc, config, Ts, mesh,
+                       group_rows=None):
+    """jit((theta, lam, mu, scale, base, model, sp, batch) -> ((L, aux), dL/dtheta)).
+    ``group_rows``: the true row counts of a grouped batch whose groups were padded for the
+    devices (each group's padding is cut before the groups are joined)."""
     n = cset.n_rows
     n_dev = mesh.devices.size
     metrics = partial(_one_gain_metrics, controller=controller, names=names, config=config,
@@ -118,11 +140,23 @@ def _al_value_and_grad(controller, names, weights, objective, cset, osc, config,
         metrics = jax.shard_map(metrics, mesh=mesh,
                                 in_specs=(P(), P(), P(), P(), P(BATCH_AXIS)),
                                 out_specs=P(BATCH_AXIS), check_vma=False)
+    if group_rows is not None:
+        one_group = metrics
+
+        def metrics(theta, base, model, sp, batch):
+            return _join([jax.tree_util.tree_map(lambda a, k=k: a[:k],
+                                                 one_group(theta, base, model, sp, b))
+                          for b, k in zip(batch, group_rows)])
 
     def lagrangian(theta, lam, mu, scale, base, model, sp, batch):
+        if group_rows is not None:  # the truth's Ps of the true rows, in the joined order
+            batch_for_ps = tuple(jax.tree_util.tree_map(lambda a, k=k: a[:k], b)
+                                 for b, k in zip(batch, group_rows))
+        else:
+            batch_for_ps = batch
         m = metrics(theta, base, model, sp, batch)
-        f, g, m = _summarise(m, batch, n, weights=weights, objective=objective, cset=cset,
-                             scale=scale, osc=osc)
+        f, g, m = _summarise(m, batch_for_ps, n, weights=weights, objective=objective,
+                             cset=cset, scale=scale, osc=osc)
         value = f + al_penalty(g, lam, mu)
         return value, {"f": f, "g": g, "diverged": jnp.mean(m.diverged.astype(float)),
                        "pinned": jnp.mean(m.hold_pinned_fraction)}
@@ -178,7 +212,7 @@ class TuningProblem:
         no-regression) are taken from instead of the start — the gate's reference gains, so
         the search and the gate measure "no worse" against the same gains."""
         batch, labels = build_batch(params, scenarios)
-        hold_s = {e: hold_seconds(e, scenarios.horizon_s, scenarios.Ts)
+        hold_s = {e: hold_seconds(e, scenarios.horizon_for(e), scenarios.Ts)
                   for e in scenarios.experiments}
         pays = sorted({float(lab["payload_kg"]) for lab in labels})
         feasible = {(r["experiment"], r["payload_kg"]): r["feasible"] for r in
@@ -253,12 +287,19 @@ class TuningProblem:
     def value_and_grad(self, theta, lam, mu: float, scale=None):
         """((L, aux), grad) of the augmented Lagrangian at ``theta`` (aux: f, g, diverged,
         pinned as numpy values)."""
-        fn = _al_value_and_grad(*self._static(), self.mesh)
         n_dev = self.n_devices
         batch = self.batch
+        group_rows = None
         if n_dev > 1:
-            size = -(-self.cset.n_rows // n_dev) * n_dev
-            batch = jax.device_put(_pad_rows(batch, size), NamedSharding(self.mesh, P(BATCH_AXIS)))
+            sharding = NamedSharding(self.mesh, P(BATCH_AXIS))
+            if not isinstance(batch, ScenarioBatch):  # groups: pad each for the devices
+                group_rows = tuple(int(b.x_ref.shape[0]) for b in batch)
+                batch = tuple(jax.device_put(_pad_rows(b, -(-k // n_dev) * n_dev), sharding)
+                              for b, k in zip(batch, group_rows))
+            else:
+                size = -(-self.cset.n_rows // n_dev) * n_dev
+                batch = jax.device_put(_pad_rows(batch, size), sharding)
+        fn = _al_value_and_grad(*self._static(), self.mesh, group_rows)
         scale = self.scale if scale is None else scale
         lam = jnp.asarray(np.asarray(lam, dtype=float).reshape(self.cset.size))
         (value, aux), grad = fn(jnp.asarray(theta, dtype=float), lam, jnp.asarray(float(mu)),
