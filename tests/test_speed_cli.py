@@ -109,3 +109,54 @@ def test_no_compile_cache_flag_parses_before_and_after_the_command():
     assert p.parse_args(["--no-compile-cache", "simulate"] + out).no_compile_cache
     assert p.parse_args(["simulate", "--no-compile-cache"] + out).no_compile_cache
     assert not p.parse_args(["simulate"] + out).no_compile_cache
+
+
+def _jax_after(argv: list, tmp_path) -> tuple[int, bool]:
+    """(exit code, whether JAX got imported) of ``main(argv)`` in a fresh interpreter."""
+    out = _py(f"""
+import sys
+from hydroarc_jax.app.cli import main
+try:
+    rc = main({argv!r})
+except SystemExit as e:
+    rc = e.code
+print('RESULT', rc, 'jax' in sys.modules)
+""")
+    line = [ln for ln in out.splitlines() if ln.startswith("RESULT")][-1].split()
+    return int(line[1]), line[2] == "True"
+
+
+def test_export_to_json_toml_header_csv_without_jax(tmp_path):
+    """Issue 13 target: ``hydroarc export`` to the text formats needs no JAX. Not met yet:
+    the export goes through ``io``/``params``/``controllers`` (other owners' modules), which
+    import ``jax.numpy`` at module level (docs/performance.md, "Not done"). The exports must
+    work either way; the test xfails, naming it, while JAX is imported, and passes once not."""
+    gains = ROOT / "data" / "gains_arc_paper.json"
+    imported = []
+    for fmt, suffix in (("json", "json"), ("toml", "toml"), ("c-header", "h"), ("csv", "csv")):
+        out = tmp_path / f"g.{suffix}"
+        rc, jax_imported = _jax_after(["export", str(gains), "--format", fmt, "--force",
+                                       "--out", str(out)], tmp_path)
+        assert rc == 0 and out.stat().st_size > 0, (fmt, rc)
+        imported.append(jax_imported)
+    if any(imported):
+        import pytest
+
+        pytest.xfail("hydroarc export still imports JAX (io/params/controllers import "
+                     "jax.numpy at module level)")
+
+
+def test_subcommand_argument_errors_without_jax(tmp_path):
+    """Issue 13 target: an argument error of a subcommand exits 2 before JAX is imported.
+    Not met yet for the same reason (the subcommands' parsers use ``options``, which imports
+    ``io`` and the controller registry); exit 2 is checked either way."""
+    imported = []
+    for argv in (["simulate", "--bogus"], ["export"], ["tune", "--no-such-flag"]):
+        rc, jax_imported = _jax_after(argv, tmp_path)
+        assert rc == 2, (argv, rc)
+        imported.append(jax_imported)
+    if any(imported):
+        import pytest
+
+        pytest.xfail("argument errors inside a subcommand still import JAX (the command "
+                     "modules and options import io/params, which import jax.numpy)")
