@@ -94,6 +94,13 @@ def test_unchanged_gains_never_validate(spec_file):
     assert not obj["passed"] and same.loss_tuned == same.loss_initial
 
 
+def test_horizons_option_parses_into_the_scenarios():
+    from hydroarc_jax.app.tune_cmd import parse_horizons
+
+    assert parse_horizons("sine=full, slow-p2p=4") == {"sine": None, "slow-p2p": 4.0}
+    assert parse_horizons("") == {}
+
+
 def test_the_gate_judges_against_the_reference_gains(spec_file):
     # the search starts from a set with the standstill schedule on; the gate compares with
     # the gains the machine runs (the paper's), not with the start
@@ -202,6 +209,10 @@ def test_cli_pareto_pick_and_repick(tmp_path, capsys, spec_file):
     (["--pareto", "speed=1,2"], "unknown limit"),
     (["--pick", "fastest", "--pareto"], "unknown pick rule"),
     (["--pick", "min-error"], "no Pareto front"),
+    (["--horizons", "fast-p2p=x"], "expected seconds or 'full'"),
+    (["--horizons", "sine"], "EXPERIMENT=SECONDS"),
+    (["--horizons", "fast-p2p=-1"], "positive"),
+    (["--horizons", "sine=2"], "not a tuning experiment"),
 ])
 def test_cli_bad_input_exit_2_nothing_written(tmp_path, capsys, extra, needle):
     out = tmp_path / "out"

@@ -28,11 +28,15 @@ from identification import identify
 from tuning.config import CheckpointConfig, OptimiserConfig, ScenarioConfig, ValidationConfig
 from tuning.tune import run_tuning, write_outputs
 
-#: The demo's tuning (``make demo``): CMA-ES on the default training batch (fast-p2p,
-#: slow-p2p and the sine's first period, 4 s each, at 0/15/30/45 kg, the valve at -30/0/+30
-#: %, one seed), a budget that keeps the whole pipeline under 3 minutes on 2 cores.
-DEMO_SCENARIOS = ScenarioConfig()
-DEMO_OPTIMISER = OptimiserConfig(method="cma", iterations=30)
+#: The demo's tuning (``make demo``): CMA-ES on the default training batch (fast-p2p and
+#: slow-p2p, 4 s each: every move and its standstill; the sine at its full 16 s, because
+#: the adaptation's slow drift on a long sine shows only after its first period; at
+#: 0/15/30/45 kg, the valve at -30/0/+30 %, one seed), the ARC gains, adaptation rates,
+#: the standstill schedule and the z3 weight of the adaptation function (w3) tuned.
+DEMO_SCENARIOS = ScenarioConfig(horizons_by_experiment={"sine": None})
+DEMO_OPTIMISER = OptimiserConfig(
+    method="cma", iterations=40,
+    tuned=("kp", "k2s", "k3s", "gamma1", "gamma2", "gamma_hold", "v_adapt", "w3"))
 
 #: Where the demo's search starts for an ARC: the bundled (paper's) gains with the
 #: adaptation's standstill schedule switched on (``gamma_hold``, see
@@ -73,6 +77,14 @@ class PipelineResult:
     report: Path | None = None
     #: why the pipeline stopped before tuning (a failed identification), else None
     stopped: str | None = None
+
+
+def _horizons(scen: ScenarioConfig) -> str:
+    """'fast-p2p 4 s, sine full length, ...' for the progress line."""
+    def one(e):
+        h = scen.horizon_for(e)
+        return f"{e} {'full length' if h is None else f'{h:g} s'}"
+    return ", ".join(one(e) for e in scen.experiments)
 
 
 def _say(log: Callable | None, text: str):
@@ -150,7 +162,7 @@ def run_pipeline(logs: Sequence | str | Path | None = None, out_dir: str | Path 
     unit = "Adam steps" if optimiser.method == "adam" else "CMA-ES generations"
     _say(log, f"[2/4] tuning {controller} on the identified plant ({optimiser.method}): "
               f"{optimiser.iterations} {unit} over payloads {list(scenarios.payloads_kg)} kg, "
-              f"experiments {list(scenarios.experiments)} ({scenarios.horizon_s:g} s), then "
+              f"experiments {_horizons(scenarios)}, then "
               "the acceptance gate on held-out scenarios")
     start, reference = demo_start_gains(controller)
     if validation.reference_gains is None:

@@ -261,7 +261,8 @@ def run(args) -> int:
     try:
         scen = ScenarioConfig(experiments=tuple(experiments), payloads_kg=tuple(payloads),
                               seeds=args.seeds, perturbations=corners(perturbation),
-                              horizon_s=args.horizon_s)
+                              horizon_s=args.horizon_s,
+                              horizons_by_experiment=parse_horizons(args.horizons))
         opt = OptimiserConfig(method=args.method, iterations=args.iterations,
                               learning_rate=args.lr, clip_norm=args.clip,
                               polish_iterations=args.polish_iterations, popsize=args.popsize,
@@ -346,6 +347,33 @@ def _run_pareto(args, controller, scen, opt, ck, val, sweep, n_dev) -> int:
     return 0
 
 
+def parse_horizons(text) -> dict:
+    """``--horizons sine=full,slow-p2p=4`` -> {'sine': None, 'slow-p2p': 4.0}."""
+    out = {}
+    for item in (text or "").split(","):
+        item = item.strip()
+        if not item:
+            continue
+        name, sep, value = item.partition("=")
+        if not sep:
+            raise InputError(f"expected EXPERIMENT=SECONDS or EXPERIMENT=full, got {item!r}",
+                             field="--horizons")
+        value = value.strip()
+        if value == "full":
+            out[name.strip()] = None
+            continue
+        try:
+            v = float(value)
+        except ValueError:
+            raise InputError(f"{name.strip()}: expected seconds or 'full', got {value!r}",
+                             field="--horizons") from None
+        if not (math.isfinite(v) and v > 0):
+            raise InputError(f"{name.strip()}: must be a positive number of seconds, got {v}",
+                             field="--horizons")
+        out[name.strip()] = v
+    return out
+
+
 def register(sub) -> None:
     p = sub.add_parser("tune", help="tune controller gains over a scenario batch (CMA-ES, "
                        "Adam or both; constraints; Pareto front)", description=DESCRIPTION,
@@ -373,6 +401,11 @@ def register(sub) -> None:
                    "-30 %% and +30 %%, as the acceptance checks)")
     options.add_horizon(p, ScenarioConfig().horizon_s, "tune on the first S seconds of each "
                         "experiment (default %(default)s: every move and its standstill)")
+    p.add_argument("--horizons", metavar="EXP=S|full,...", default="",
+                   help="other horizons for some experiments, e.g. sine=full: the sine's "
+                   "whole 16 s (the adaptation's slow drift on a long sine shows only after "
+                   "its first period; make demo tunes so); each horizon is its own vmapped "
+                   "group")
     p.add_argument("--objective", default="mean", help="mean | worst | cvar:ALPHA over the "
                    "scenario losses (default %(default)s)")
     p.add_argument("--iterations", type=int, default=OptimiserConfig().iterations,
