@@ -167,6 +167,22 @@ def test_relative_limits_from_reference_gains(tiny_problem):
     assert prob.initial_f == own.initial_f  # the start's objective is still the start's
 
 
+def test_cma_never_returns_worse_than_its_start(tmp_path):
+    # one generation of wild steps (sigma 2 in log space) from the paper's gains: every
+    # candidate is worse than the start, so the start comes back, exactly, and says so
+    # (limits the start meets exactly: no more chatter, no more error than its own)
+    opt = OptimiserConfig(method="cma", iterations=1, popsize=POP, sigma0=2.0,
+                          limits=Limits().with_(chatter_ratio=1.0, error_ratio=1.0,
+                                                error_abs_m=0.0))
+    r = run_tuning("arc1", None, None, TINY, opt, CheckpointConfig(None),
+                   ValidationConfig(enabled=False), progress=False)
+    assert r.provenance["kept_start"] is True and r.best_iteration == -1
+    assert io.gains_document("arc1", r.gains) == io.gains_document(
+        "arc1", io.load_gains(None, "arc1")[1])
+    assert r.final_loss == pytest.approx(r.initial_loss, rel=1e-12)
+    assert r.feasible  # the start meets the limits; no candidate of the generation did
+
+
 def test_experiments_with_their_own_horizons():
     # fast-p2p cut to 0.3 s and the sine to 0.5 s: two vmapped groups, joined before the
     # loss; the mean objective is the mean of the two one-experiment problems' objectives,

@@ -517,15 +517,25 @@ def run_tuning(controller: str = "arc1", params: PlantParams | str | Path | None
                 best_theta, best_iter = pres.best_theta, pres.best_iteration
 
     # the returned point, evaluated once more with the evaluator the method compiled
+    kept_start = False
     if opt.method == "adam":
         (_, aux), _ = problem.value_and_grad(best_theta, np.zeros(m), 1.0)
         final_f, g_vec = float(aux["f"]), np.asarray(aux["g"])
     else:
-        final = problem.evaluate(np.asarray(best_theta)[None, :])
+        # CMA-ES never evaluates its mean's start as a candidate: the start is judged beside
+        # the best point in the same batch, and kept when it is better (feasible first), so
+        # a search never hands back gains worse than the ones it started from
+        theta0 = space.initial_theta()
+        final = problem.evaluate(np.stack([np.asarray(best_theta), theta0]))
         final_f, g_vec = float(final["f"][0]), final["g"][0]
+        f_s, g_s = float(final["f"][1]), final["g"][1]
+        if better(f_s, violation(list(g_s)), final_f, violation(list(g_vec))):
+            kept_start = True
+            best_theta, best_iter, final_f, g_vec = theta0, -1, f_s, g_s
     g_final = {n: float(v) for n, v in zip(problem.cset.names, g_vec)}
 
-    gains = space.gains_numpy(best_theta)
+    # exactly the starting gains when the start was kept (exp(log(g)) may differ in the last bit)
+    gains = space.base if kept_start else space.gains_numpy(best_theta)
     initial = space.base  # exactly the starting gains (exp(log(g)) may differ in the last bit)
     reference, reference_source = reference_gains(validation, controller, initial)
     report = None
@@ -550,6 +560,7 @@ def run_tuning(controller: str = "arc1", params: PlantParams | str | Path | None
                         "max_violation": violation(list(g_final.values())),
                         "hold_window_s": problem.hold_s},
         "devices": problem.n_devices, "wall_s": wall,
+        "kept_start": kept_start,
         "version": hydroarc_jax.__version__,
         "date": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
         "description": _METHOD_TEXT[opt.method],
