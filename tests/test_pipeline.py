@@ -22,9 +22,6 @@ def test_pipeline_bad_input_exits_2_and_writes_nothing(tmp_path, capsys):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="known: the demo's tuned gains fail 6 of 78 acceptance "
-                   "criteria of the bundled gate (README, docs/tuning.md 'Measured results'); "
-                   "strict, so the day they pass this test says so")
 def test_the_demo_passes_the_gate(tmp_path):
     """`make demo` as it runs (the bundled logs, the demo's tuning budget and the bundled
     acceptance spec): the tuned gains must pass every criterion held out, and be exported."""
@@ -48,5 +45,5 @@ def test_the_demo_passes_the_gate(tmp_path):
     assert exported  # parses
     if tomllib is not None:
         tomllib.loads((out / "export" / "gains.toml").read_text())
-    assert "## 4. Tuned against initial gains" in report and "truth (synthetic logs)" in report
+    assert "## 4. Tuned against the reference gains" in report and "truth (synthetic logs)" in report
     assert "**Validated: True**" in report and "| hold_u_std |" in report

@@ -32,33 +32,42 @@ from tuning.tune import run_tuning, write_outputs
 #: slow-p2p, 4 s each: every move and its standstill; the sine at its full 16 s, because
 #: the adaptation's slow drift on a long sine shows only after its first period; at
 #: 0/15/30/45 kg, the valve at -30/0/+30 %, one seed), the ARC gains, adaptation rates,
-#: the standstill schedule and the z3 weight of the adaptation function (w3) tuned.
+#: the standstill schedule and the z3 weight of the adaptation function (w3) tuned. A local
+#: re-tuning (sigma0 0.05 in log space: steps of ~5 %) from the bundled tuned gains
+#: (DEMO_START_FILES): from the paper's gains, the same search on the identified plant
+#: (sigma0 0.3, 40-60 generations; a population of 16, stricter limits, a second seed or
+#: 7.5 kg in the batch) ended 2-4 held-out criteria short in each of 7 runs (README).
 DEMO_SCENARIOS = ScenarioConfig(horizons_by_experiment={"sine": None})
 DEMO_OPTIMISER = OptimiserConfig(
-    method="cma", iterations=40,
+    method="cma", iterations=30, sigma0=0.05,
     tuned=("kp", "k2s", "k3s", "gamma1", "gamma2", "gamma_hold", "v_adapt", "w3"))
 
-#: Where the demo's search starts for an ARC: the bundled (paper's) gains with the
-#: adaptation's standstill schedule switched on (``gamma_hold``, see
-#: ``controllers/arc.py: adaptation_schedule``); the paper's law cycles at standstill at
-#: 7.5-45 kg, and slowing the adaptation everywhere instead costs the slow moves.
+#: Where the demo's search starts: ARC1 from the bundled tuned gains (data/gains_arc1_tuned.json:
+#: the same search on the bundled default plant, from the paper's gains with the adaptation's
+#: standstill schedule on; validated there against the paper's gains; see its provenance),
+#: re-tuned here on the identified plant. Other ARC controllers start from their bundled gains
+#: with the schedule switched on (``gamma_hold``, see controllers/arc.py: adaptation_schedule).
+DEMO_START_FILES = {"arc1": "gains_arc1_tuned.json"}
 DEMO_GAMMA_HOLD = 0.05
 
 
 def demo_start_gains(controller: str):
-    """(start gains, reference gains) of the pipeline's tuning for ``controller``.
+    """(start gains, reference gains file) of the pipeline's tuning for ``controller``.
 
-    The reference — what the acceptance gate's relative criteria compare with — is the
-    bundled gains file as it is (the gains the machine runs before commissioning); the
-    start differs from it only by the standstill schedule (ARC controllers that tune it).
+    The reference - what the acceptance gate's relative criteria and the search's relative
+    limits compare with - is the bundled gains file of the controller as it is (the paper's
+    gains: what the machine runs before commissioning), never the start.
     """
     from hydroarc_jax.controllers.registry import controller_spec
 
     ref = io.data_path(controller_spec(controller).default_gains_file)
+    if controller in DEMO_START_FILES:
+        return io.load_gains(io.data_path(DEMO_START_FILES[controller]), controller)[1], ref
     gains = io.load_gains(ref, controller)[1]
     if "gamma_hold" in controller_spec(controller).default_tuned:
         return gains._replace(gamma_hold=DEMO_GAMMA_HOLD), ref
     return gains, ref
+
 
 #: Held-out comparison cases of the final report: (experiment, payload kg).
 REPORT_CASES = (("fast-p2p", 0.0), ("fast-p2p", 37.5), ("sine", 22.5), ("slow-p2p", 45.0))
@@ -272,7 +281,10 @@ def pipeline_markdown(result: PipelineResult, ident, tune_res, figures, truth=No
               "`tune/tuning.png`, validation `tune/validation.json`.", "",
               f"Loss {tune_res.initial_loss:.5g} -> {tune_res.final_loss:.5g} "
               f"(best at iteration {tune_res.best_iteration}).", "",
-              "| gain | initial | tuned |", "|---|---|---|"]
+              f"Start: {tune_res.provenance.get('initial_gains')}; reference (what the "
+              f"acceptance gate and the relative limits compare with): "
+              f"{tune_res.provenance.get('reference_gains')}.", "",
+              "| gain | start | tuned |", "|---|---|---|"]
     for k in tune_res.tuned:
         lines.append(f"| {k} | {tune_res.initial[k]:.5g} | {tune_res.tuned[k]:.5g} |")
     v = tune_res.validation
@@ -289,8 +301,8 @@ def pipeline_markdown(result: PipelineResult, ident, tune_res, figures, truth=No
                   "| criterion | checked | failed |", "|---|---|---|"]
         for kind, s in sorted(acc.get("summary", {}).items()):
             lines.append(f"| {kind} | {s['checked']} | {s['failed']} |")
-        lines += ["", "| experiment | mean settled max error initial -> tuned (mm) | "
-                  "chatter du_rms initial -> tuned (V) | worst hold command std (V) | "
+        lines += ["", "| experiment | mean settled max error reference -> tuned (mm) | "
+                  "chatter du_rms reference -> tuned (V) | worst hold command std (V) | "
                   "worst hold p2 peak-to-peak (MPa) |", "|---|---|---|---|---|"]
         for e in v.tuned:
             a, b = v.initial[e], v.tuned[e]
@@ -310,9 +322,11 @@ def pipeline_markdown(result: PipelineResult, ident, tune_res, figures, truth=No
     else:
         lines.append("Nothing exported: gains that did not pass the validation gate are not "
                      "handed to a target (use `hydroarc export --force` deliberately).")
-    lines += ["", "## 4. Tuned against initial gains (held-out cases, unseen noise seed)", "",
-              "| experiment | payload | max error initial -> tuned (mm) | RMS error initial -> tuned (mm) "
-              "| max abs u initial -> tuned (V) | diverged |", "|---|---|---|---|---|---|"]
+    lines += ["", "## 4. Tuned against the reference gains (held-out cases, unseen noise "
+              "seed)", "",
+              "| experiment | payload | max error reference -> tuned (mm) | RMS error reference -> "
+              "tuned (mm) | max abs u reference -> tuned (V) | diverged |",
+              "|---|---|---|---|---|---|"]
     for r in result.comparison:
         a, b = r["initial"], r["tuned"]
         lines.append(
