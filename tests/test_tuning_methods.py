@@ -372,17 +372,24 @@ from tuning.gain_space import GainSpace
 from tuning.problem import TuningProblem
 scen = ScenarioConfig(experiments=("fast-p2p",), payloads_kg=(0.0, 45.0, 22.5), seeds=(1,),
                       perturbations=({},), horizon_s=0.3)
+# two horizon groups of 3 scenarios each (odd: each group padded for the devices, then cut)
+grouped = ScenarioConfig(experiments=("fast-p2p", "sine"), payloads_kg=(0.0, 45.0, 22.5),
+                         seeds=(1,), perturbations=({},), horizon_s=0.3,
+                         horizons_by_experiment={"sine": 0.4})
 space = GainSpace.create("arc1", ArcGains())
 out = {}
 for name, devs in (("two", jax.devices()), ("one", jax.devices()[:1])):
-    p = TuningProblem.create("arc1", io.load_params(), space, scen, devices=devs, block=3)
-    th = space.initial_theta()
-    ev = p.evaluate(np.stack([th, th + 0.05, th - 0.05]))  # 3 rows over 2 devices: padded
-    (v, aux), g = p.value_and_grad(th, np.ones(p.cset.size), 10.0)  # 3 scenarios: padded
-    out[name] = (ev["f"], ev["g"], v, g, p.n_devices)
-assert out["two"][4] == 2 and out["one"][4] == 1
+    row = []
+    for sc in (scen, grouped):
+        p = TuningProblem.create("arc1", io.load_params(), space, sc, devices=devs, block=3)
+        th = space.initial_theta()
+        ev = p.evaluate(np.stack([th, th + 0.05, th - 0.05]))  # 3 rows over 2 devices: padded
+        (v, aux), g = p.value_and_grad(th, np.ones(p.cset.size), 10.0)  # 3 scenarios: padded
+        row += [ev["f"], ev["g"], v, g]
+    out[name] = row + [p.n_devices]
+assert out["two"][-1] == 2 and out["one"][-1] == 1
 np.savez(sys.argv[1], **{f"{k}_{i}": np.asarray(x) for k, t in out.items()
-                         for i, x in enumerate(t[:4])})
+                         for i, x in enumerate(t[:-1])})
 """
 
 
@@ -405,5 +412,5 @@ def test_population_and_gradient_sharded_over_two_devices(tmp_path):
                           capture_output=True, text=True, timeout=1200)
     assert proc.returncode == 0, proc.stderr[-3000:]
     r = np.load(out)
-    for i in range(4):
+    for i in range(8):  # 0-3 one horizon, 4-7 two horizon groups
         np.testing.assert_allclose(r[f"two_{i}"], r[f"one_{i}"], rtol=1e-10, atol=1e-12)
