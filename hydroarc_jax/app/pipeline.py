@@ -61,8 +61,8 @@ def demo_start_gains(controller: str):
     from hydroarc_jax.controllers.registry import controller_spec
 
     ref = io.data_path(controller_spec(controller).default_gains_file)
-    if controller in DEMO_START_FILES:
-        return io.load_gains(io.data_path(DEMO_START_FILES[controller]), controller)[1], ref
+    if controller in DEMO_START_FILES:  # a path: the provenance names the file
+        return io.data_path(DEMO_START_FILES[controller]), ref
     gains = io.load_gains(ref, controller)[1]
     if "gamma_hold" in controller_spec(controller).default_tuned:
         return gains._replace(gamma_hold=DEMO_GAMMA_HOLD), ref
@@ -290,7 +290,9 @@ def pipeline_markdown(result: PipelineResult, ident, tune_res, figures, truth=No
     v = tune_res.validation
     lines += ["", f"Method: {tune_res.method}; training constraints "
               f"{'met' if tune_res.feasible else 'not all met'} (largest g "
-              f"{max(tune_res.constraints.values(), default=0.0):+.3f}).", ""]
+              f"{max(tune_res.constraints.values(), default=0.0):+.3f}; the training limits "
+              "sit inside the gate's: 90 % of its absolute limits, half its relative "
+              "tolerances).", ""]
     lines += [f"**Validated: {result.validated}**", ""]
     if v is not None:
         acc = v.acceptance or {}
