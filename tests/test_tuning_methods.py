@@ -16,7 +16,6 @@ import pytest
 from hydroarc_jax import io
 from hydroarc_jax.params import ArcGains
 from hydroarc_jax.rollout import Metrics
-from tuning.acceptance import AcceptanceSpec
 from tuning.config import (CheckpointConfig, OptimiserConfig, ScenarioConfig, ValidationConfig,
                            corners)
 from tuning.constraints import (ALState, Limits, al_penalty, al_update, better,
@@ -27,6 +26,8 @@ from tuning.pareto import check_rule, mark_front, pareto_front, pick, pick_from_
 from tuning.problem import TuningProblem
 from tuning.tune import CHECKPOINT_FILE, run_tuning
 
+from conftest import write_tiny_acceptance
+
 PARAMS = io.load_params()
 TINY = ScenarioConfig(experiments=("fast-p2p",), payloads_kg=(0.0,), seeds=(1,),
                       perturbations=({},), horizon_s=0.3)
@@ -34,14 +35,8 @@ POP = 4
 
 
 def tiny_spec(tmp_path):
-    """The bundled acceptance, on one held-out scenario of 0.3 s (cheap; coverage_length
-    fails by design, so nothing validates on it except where a test says so)."""
-    doc = AcceptanceSpec.load().to_dict()
-    doc["scenarios"] = {"experiments": ["fast-p2p"], "payloads_kg": [7.5], "seeds": [1000],
-                        "perturbations": [{}], "duration_s": 0.3}
-    path = tmp_path / "acceptance.json"
-    path.write_text(json.dumps(doc))
-    return path
+    """The bundled acceptance on one held-out scenario of 0.3 s (see conftest)."""
+    return write_tiny_acceptance(tmp_path)
 
 
 def _opt(method="cma", iterations=4, **kw):

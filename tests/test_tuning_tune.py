@@ -19,6 +19,8 @@ from tuning.acceptance import AcceptanceSpec
 from tuning.tune import CHECKPOINT_FILE, TuningError, optimise, tune
 from tuning.validate import validate
 
+from conftest import write_tiny_acceptance
+
 TINY = dict(controller="arc1", experiments=["fast-p2p"], payloads_kg=[0.0], seeds=[1],
             perturbation={}, horizon_s=0.3, progress=False, validate=False)
 TINY_CLI = ["tune", "--experiments", "fast-p2p", "--payloads-kg", "0", "--seeds", "1",
@@ -27,12 +29,7 @@ TINY_CLI = ["tune", "--experiments", "fast-p2p", "--payloads-kg", "0", "--seeds"
 
 @pytest.fixture
 def spec_file(tmp_path):
-    doc = AcceptanceSpec.load().to_dict()
-    doc["scenarios"] = {"experiments": ["fast-p2p"], "payloads_kg": [7.5], "seeds": [1000],
-                        "perturbations": [{}], "duration_s": 0.3}
-    path = tmp_path / "acceptance.json"
-    path.write_text(json.dumps(doc))
-    return path
+    return write_tiny_acceptance(tmp_path)
 
 
 # -- the optimiser loop on a synthetic objective ------------------------------------------
@@ -210,7 +207,7 @@ def test_cli_pareto_pick_and_repick(tmp_path, capsys, spec_file):
     (["--pick", "fastest", "--pareto"], "unknown pick rule"),
     (["--pick", "min-error"], "no Pareto front"),
     (["--horizons", "fast-p2p=x"], "expected seconds or 'full'"),
-    (["--horizons", "sine"], "EXPERIMENT=SECONDS"),
+    (["--horizons", "sine"], "NAME=VALUE"),
     (["--horizons", "fast-p2p=-1"], "positive"),
     (["--horizons", "sine=2"], "not a tuning experiment"),
 ])
