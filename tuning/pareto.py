@@ -145,8 +145,8 @@ def pareto_front(controller: str = "arc1", params=None, init_gains=None,
     base_limits = opt.limits
     if getattr(base_limits, SWEEPS[kind]) is None:
         base_limits = dataclasses.replace(base_limits, **{SWEEPS[kind]: values[0]})
-    ref_for_limits = (None if validation.reference_gains is None
-                      else reference_gains(validation, controller, None)[0])
+    reference, _ = reference_gains(validation, controller, space.base)
+    ref_for_limits = None if validation.reference_gains is None else reference
     problem = TuningProblem.create(controller, params, space, scenarios, opt.weights,
                                    opt.objective, base_limits, config=config, devices=devices,
                                    block=opt.popsize * len(values), reference=ref_for_limits)
@@ -178,8 +178,7 @@ def pareto_front(controller: str = "arc1", params=None, init_gains=None,
         if validation.enabled:
             val = validation if validation.experiments is not None else \
                 dataclasses.replace(validation, experiments=tuple(exps))
-            ref, _ = reference_gains(validation, controller, space.base)
-            rep = validate_gains(controller, gains, ref, params, val, opt.weights,
+            rep = validate_gains(controller, gains, reference, params, val, opt.weights,
                                  opt.objective, problem.sensor_params, scenarios.Ts, config)
             err, ratio, per, err_i, per_i = _axes(rep, exps)
             if initial is None:

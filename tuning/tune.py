@@ -465,9 +465,10 @@ def run_tuning(controller: str = "arc1", params: PlantParams | str | Path | None
         ck = Checkpointer(Path(checkpoint.out_dir) / CHECKPOINT_FILE, fingerprint, settings,
                           checkpoint.resume)
 
-    # the relative limits of the search are against the gate's reference gains
-    ref_for_limits = (None if validation.reference_gains is None
-                      else reference_gains(validation, controller, None)[0])
+    # the gate's reference gains (the start unless given); the search's relative limits
+    # are taken from them too
+    reference, reference_source = reference_gains(validation, controller, space.base)
+    ref_for_limits = None if validation.reference_gains is None else reference
     problem = TuningProblem.create(controller, params, space, scenarios, opt.weights,
                                    opt.objective, opt.limits, sensor_params, config,
                                    devices, block=None if opt.method == "adam" else opt.popsize,
@@ -537,7 +538,6 @@ def run_tuning(controller: str = "arc1", params: PlantParams | str | Path | None
     # exactly the starting gains when the start was kept (exp(log(g)) may differ in the last bit)
     gains = space.base if kept_start else space.gains_numpy(best_theta)
     initial = space.base  # exactly the starting gains (exp(log(g)) may differ in the last bit)
-    reference, reference_source = reference_gains(validation, controller, initial)
     report = None
     if validation.enabled:
         val = validation if validation.experiments is not None else \

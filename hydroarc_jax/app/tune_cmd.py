@@ -348,29 +348,21 @@ def _run_pareto(args, controller, scen, opt, ck, val, sweep, n_dev) -> int:
 
 
 def parse_horizons(text) -> dict:
-    """``--horizons sine=full,slow-p2p=4`` -> {'sine': None, 'slow-p2p': 4.0}."""
+    """``--horizons sine=full,slow-p2p=4`` -> {'sine': None, 'slow-p2p': 4.0} ('' -> {})."""
     out = {}
-    for item in (text or "").split(","):
-        item = item.strip()
-        if not item:
-            continue
-        name, sep, value = item.partition("=")
-        if not sep:
-            raise InputError(f"expected EXPERIMENT=SECONDS or EXPERIMENT=full, got {item!r}",
-                             field="--horizons")
-        value = value.strip()
+    for name, value in (_pairs(text, "--horizons") if (text or "").strip() else {}).items():
         if value == "full":
-            out[name.strip()] = None
+            out[name] = None
             continue
         try:
             v = float(value)
         except ValueError:
-            raise InputError(f"{name.strip()}: expected seconds or 'full', got {value!r}",
+            raise InputError(f"{name}: expected seconds or 'full', got {value!r}",
                              field="--horizons") from None
         if not (math.isfinite(v) and v > 0):
-            raise InputError(f"{name.strip()}: must be a positive number of seconds, got {v}",
+            raise InputError(f"{name}: must be a positive number of seconds, got {v}",
                              field="--horizons")
-        out[name.strip()] = v
+        out[name] = v
     return out
 
 
