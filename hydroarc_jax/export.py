@@ -40,9 +40,8 @@ from typing import NamedTuple
 import numpy as np
 
 from . import __version__, io
-from .controllers import SC3, SC4
-from .controllers.arc import scaled_model
 from .controllers.registry import CONTROLLER_NAMES, gain_specs, is_arc
+from .controllers.scaling import SC3, SC4, scaled_model
 from .reference import discretize, filter_matrices
 
 EXPORT_FORMAT = "hydroarc.export"
@@ -182,7 +181,7 @@ def _floats(a):
 
 
 #: Units and formulas of the scaled-model constants (the values come from
-#: :func:`hydroarc_jax.controllers.arc.scaled_model`, the definition the controller runs).
+#: :func:`hydroarc_jax.controllers.scaling.scaled_model`, the definition the controller runs).
 _SCALED_DOC = {
     "Ac": ("-", "A2/A1"), "kqc": ("-", "kq2/kq1"), "kv": ("-", "Vh2/Vh1"),
     "Ah1": ("1/m", "A1/Vh1; h1 = 1/(1 + Ah1 x1)"), "Ah2": ("1/m", "A2/Vh1; h2 = 1/(kv - Ah2 x1)"),
@@ -318,8 +317,9 @@ def export_entries(controller: str, gains, params, *, Ts: float = DEFAULT_TS,
             E("scaling", "Sc3", float(SC3), "Pa", "pressure scaling: x3 = p1/Sc3, x4 = p2/Sc3"),
             E("scaling", "Sc4", float(SC4), "V", "valve scaling: u = xv/Sc4; u_V = Sc4 u"),
         ]
-    A, B = filter_matrices(wf)
-    Ad, Bd = discretize(wf, Ts)
+    # numpy: the same closed-form functions the controller traces (no JAX started here)
+    A, B = filter_matrices(wf, xp=np)
+    Ad, Bd = discretize(wf, Ts, xp=np)
     state = "state r = [x1d, x1d', x1d''] (m, m/s, m/s^2), input xLd (m)"
     out += [
         E("reference_filter", "A", _floats(A), "1/s^k", "continuous r' = A r + B xLd; " + state

@@ -12,9 +12,14 @@ unknown inertia) values; ``data/plant_params.json``, ``data/gains_arc_paper.json
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import NamedTuple, Sequence
 
-import jax.numpy as jnp
+# No JAX import here: the parameter pytrees are plain NamedTuples, so the layers that only
+# read, check or export parameters (io, export, the CLI's parsers) run without importing JAX.
+# ``as_arrays`` imports jax.numpy when it is called.
+
+#: A length-6 vector (a tuple in the defaults, a JAX array after ``as_arrays``).
+Vector = Sequence[float]
 
 #: Rotational inertia added per kg of payload at the arm's end (spec 1.1): 45 kg -> 144 kg m^2.
 J1_PER_KG = 3.2
@@ -113,6 +118,12 @@ class SensorParams(NamedTuple):
 N_THETA = 6
 
 
+def _as_arrays(gains) -> list:
+    import jax.numpy as jnp  # here, not at module level (see the note on imports above)
+
+    return [jnp.asarray(v, dtype=float) for v in gains]
+
+
 class ArcGains(NamedTuple):
     """ARC1/ARC2 gains, in the paper's scaled units (spec 2-3), plus the reference filter.
 
@@ -124,10 +135,10 @@ class ArcGains(NamedTuple):
     kp: float = 19.0
     k2s: float = 19.0
     k3s: float = 19.0
-    gamma: jnp.ndarray = (0.01, 0.15, 0.0, 0.0, 0.0, 0.0)
-    theta0: jnp.ndarray = (0.7, 0.0, 1.0, 0.0, 0.0, 0.0)
-    theta_min: jnp.ndarray = (0.3, -0.1, 0.5, 0.0, 0.0, 0.0)
-    theta_max: jnp.ndarray = (1.05, 0.1, 1.5, 1.0, 1.0, 1.0)
+    gamma: Vector = (0.01, 0.15, 0.0, 0.0, 0.0, 0.0)
+    theta0: Vector = (0.7, 0.0, 1.0, 0.0, 0.0, 0.0)
+    theta_min: Vector = (0.3, -0.1, 0.5, 0.0, 0.0, 0.0)
+    theta_max: Vector = (1.05, 0.1, 1.5, 1.0, 1.0, 1.0)
     w2: float = 1.0
     w3: float = 1.0
     wf: float = 50.0  # reference filter (s + wf)^3, rad/s
@@ -139,7 +150,7 @@ class ArcGains(NamedTuple):
     v_adapt: float = 0.002  # m/s: reference speed above which the full rates apply
 
     def as_arrays(self) -> "ArcGains":
-        return ArcGains(*(jnp.asarray(v, dtype=float) for v in self))
+        return ArcGains(*_as_arrays(self))
 
 
 class PidGains(NamedTuple):
@@ -157,7 +168,7 @@ class PidGains(NamedTuple):
     wf: float = 50.0
 
     def as_arrays(self) -> "PidGains":
-        return PidGains(*(jnp.asarray(v, dtype=float) for v in self))
+        return PidGains(*_as_arrays(self))
 
 
 class ArcValveGains(NamedTuple):
@@ -177,10 +188,10 @@ class ArcValveGains(NamedTuple):
     kp: float = 19.0
     k2s: float = 19.0
     k3s: float = 19.0
-    gamma: jnp.ndarray = (0.01, 0.15, 0.0, 0.0, 0.0, 0.0)
-    theta0: jnp.ndarray = (0.7, 0.0, 1.0, 0.0, 0.0, 0.0)
-    theta_min: jnp.ndarray = (0.3, -0.1, 0.5, 0.0, 0.0, 0.0)
-    theta_max: jnp.ndarray = (1.05, 0.1, 1.5, 1.0, 1.0, 1.0)
+    gamma: Vector = (0.01, 0.15, 0.0, 0.0, 0.0, 0.0)
+    theta0: Vector = (0.7, 0.0, 1.0, 0.0, 0.0, 0.0)
+    theta_min: Vector = (0.3, -0.1, 0.5, 0.0, 0.0, 0.0)
+    theta_max: Vector = (1.05, 0.1, 1.5, 1.0, 1.0, 1.0)
     w2: float = 1.0
     w3: float = 1.0
     wf: float = 50.0
@@ -190,4 +201,4 @@ class ArcValveGains(NamedTuple):
     deriv_hz: float = 20.0
 
     def as_arrays(self) -> "ArcValveGains":
-        return ArcValveGains(*(jnp.asarray(v, dtype=float) for v in self))
+        return ArcValveGains(*_as_arrays(self))

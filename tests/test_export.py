@@ -236,14 +236,15 @@ def test_reference_filter_matches_scipy_zoh(files, Ts):
     Ad, Bd, *_ = scipy.signal.cont2discrete((A, B[:, None], np.eye(3), np.zeros((3, 1))), Ts,
                                             method="zoh")
     Adj, Bdj = np.array(rf["Ad"]), np.array(rf["Bd"])
-    # Normwise: the core's jax expm agrees with scipy's to <= 7e-13 of the largest entry over
-    # wf in 30..80 rad/s (measured; ~1e-15 at wf = 50). Small entries such as Bd[0] ~ 1e-4
-    # carry that absolute error, i.e. up to ~1e-8 relative.
-    assert np.abs(Adj - Ad).max() <= 1e-11 * np.abs(Ad).max()
-    assert np.abs(Bdj - Bd[:, 0]).max() <= 1e-11 * np.abs(Bd).max()
-    # The discrete filter has unit DC gain: x1d -> xLd at rest. cond(I - Ad) ~ 3e5 turns the
-    # expm error above into ~2e-11 here (scipy's matrices give ~2e-14): measured, reported.
-    np.testing.assert_allclose(np.linalg.solve(np.eye(3) - Adj, Bdj), [1, 0, 0], atol=1e-10)
+    # The export writes the closed form of reference.discretize (numpy; no JAX started):
+    # within a few ulps of each entry of a 60-digit exponential (tests/test_reference_filter.py).
+    # scipy's Pade result is itself off by ~1e-16 of the largest entry, more in the small
+    # ones, so the comparison with scipy is normwise. (The JAX expm exported before agreed
+    # with scipy only to 7e-13 of the largest entry.)
+    assert np.abs(Adj - Ad).max() <= 1e-14 * np.abs(Ad).max()
+    assert np.abs(Bdj - Bd[:, 0]).max() <= 1e-14 * np.abs(Bd).max()
+    # The discrete filter has unit DC gain: Ad e1 + Bd = e1 (x1d -> xLd at rest), to ulps.
+    np.testing.assert_allclose(Adj[:, 0] + Bdj, [1, 0, 0], rtol=0, atol=1e-15 * np.abs(Bdj).max())
 
 
 def test_derived_constants_match_the_controller(files):

@@ -3,12 +3,29 @@
 Each controller is a pytree (its gains and nominal model are leaves, its structure static)
 with ``init(y0) -> state``, ``reference_init(state, y0) -> [x1d, x1d', x1d'']`` and
 ``step(state, y, ref) -> (u_V, new_state, diagnostics)``.
+
+The registry (names, gains, units) and the scalings are imported eagerly and need no JAX; the
+controller classes, which do, are imported on first use (module ``__getattr__``), so the
+layers that only name controllers (the exports, the CLI's parsers) never start JAX.
 """
 
-from .arc import ArcController, ArcState, SC3, SC4
-from .arc_valve import VALVE_VARIANTS, ArcValveController, ArcValveState
-from .pid import PidController, PidState, classical_pid_gains
+import importlib as _importlib
+
 from .registry import CONTROLLER_NAMES, CONTROLLERS, controller_spec, is_arc
+from .scaling import SC3, SC4
+
+#: Public name -> the submodule that defines it (imported when first asked for).
+_LAZY = {"ArcController": "arc", "ArcState": "arc", "ArcValveController": "arc_valve",
+         "ArcValveState": "arc_valve", "VALVE_VARIANTS": "arc_valve",
+         "PidController": "pid", "PidState": "pid", "classical_pid_gains": "pid"}
+
+
+def __getattr__(name):
+    if name in _LAZY:
+        value = getattr(_importlib.import_module(f".{_LAZY[name]}", __name__), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def make_controller(name: str, gains, model, Ts: float = 1e-3, geometry=None, **options):
@@ -17,6 +34,9 @@ def make_controller(name: str, gains, model, Ts: float = 1e-3, geometry=None, **
     ``options`` go to the valve-aware ARC only (``noise``, ``ablate``; see
     :class:`ArcValveController`)."""
     from ..geometry import swing_arm_angle
+    from .arc import ArcController
+    from .arc_valve import VALVE_VARIANTS, ArcValveController
+    from .pid import PidController
 
     geometry = geometry or swing_arm_angle
     family = controller_spec(name).family  # ValueError naming the valid ones if unknown
@@ -31,6 +51,10 @@ def make_controller(name: str, gains, model, Ts: float = 1e-3, geometry=None, **
 
 
 __all__ = ["ArcController", "ArcState", "ArcValveController", "ArcValveState", "PidController",
-           "PidState", "classical_pid_gains",
+           "PidState", "classical_pid_gains", "VALVE_VARIANTS",
            "make_controller", "CONTROLLER_NAMES", "CONTROLLERS", "controller_spec", "is_arc",
            "SC3", "SC4"]
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_LAZY))

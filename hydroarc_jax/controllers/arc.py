@@ -28,10 +28,7 @@ import jax.numpy as jnp
 from ..geometry import kinematics, swing_arm_angle
 from ..numerics import safe_div, safe_sqrt
 from ..params import ArcGains, PlantParams
-
-#: Scaling of pressure (Pa) and valve command (V) in the paper's state space (spec 2).
-SC3 = 2.8085e6
-SC4 = 0.08588
+from .scaling import SC3, SC4, ScaledModel, scaled_model  # noqa: F401  (re-exported)
 
 
 class ArcState(NamedTuple):
@@ -39,28 +36,6 @@ class ArcState(NamedTuple):
 
     theta: jnp.ndarray
     m0b_fixed: jnp.ndarray
-
-
-class ScaledModel(NamedTuple):
-    """The constants of (6)-(8) the controller uses, derived from the nominal plant."""
-
-    Ac: jnp.ndarray
-    kqc: jnp.ndarray
-    kv: jnp.ndarray
-    Ah1: jnp.ndarray
-    Ah2: jnp.ndarray
-    A1b: jnp.ndarray
-    A2b: jnp.ndarray
-    Psb: jnp.ndarray
-    Prb: jnp.ndarray
-
-
-def scaled_model(p: PlantParams) -> ScaledModel:
-    k = p.kq1 * SC4 * jnp.sqrt(SC3)
-    return ScaledModel(
-        Ac=p.A2 / p.A1, kqc=p.kq2 / p.kq1, kv=p.Vh2 / p.Vh1, Ah1=p.A1 / p.Vh1,
-        Ah2=p.A2 / p.Vh1, A1b=p.A1 / k, A2b=p.A2 / k, Psb=p.Ps / SC3, Prb=p.Pr / SC3,
-    )
 
 
 def flow_gains(x3, x4, sign_positive, sm: ScaledModel):

@@ -19,7 +19,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Mapping
 
-import jax.numpy as jnp
 import numpy as np
 
 from ..params import N_THETA, ArcGains, ArcValveGains, PidGains
@@ -173,6 +172,8 @@ def get_gain(gains, name: str) -> float:
 
 def set_gains(gains, values: Mapping):
     """``gains`` with the named scalars replaced (jnp leaves; traceable in the values)."""
+    import jax.numpy as jnp  # not at module level: the registry is read by JAX-free layers
+
     fields = {f: jnp.asarray(v, dtype=float) for f, v in gains._asdict().items()}
     for name, v in values.items():
         spec = _spec_for(gains, name)
