@@ -312,6 +312,7 @@ def worker_gradient(a) -> dict:
     gradient the tuner runs (``checkpoint=True``: sub-step states kept) and the plain
     checkpoint of the scan body (``"recompute"``, before issue 13) are compiled and timed
     side by side, interleaved, in this one process."""
+    load0 = _load()
     jax = _setup(1)
 
     params, batch = _tuning_batch(("fast-p2p", "sine"), a.horizon, n_seeds=a.grad_batch // 8)
@@ -322,13 +323,21 @@ def worker_gradient(a) -> dict:
     t = time.perf_counter()
     fwd_c = fwd.lower(theta0, batch).compile()
     t_cf = time.perf_counter() - t
-    variants = {"stored": True, "recompute": "recompute"}
+    from hydroarc_jax import rollout as ro
+
+    # "stored": what the tuner runs (sub-step states kept, hand-written adjoint of the plant's
+    # right-hand side); "stored_autodiff": the same with jax.vjp of the sub-step (the code
+    # before the hand adjoint, selected at trace time); "recompute": the plain checkpoint.
+    variants = {"stored": (True, "hand"), "stored_autodiff": (True, "autodiff"),
+                "recompute": ("recompute", "hand")}
     comp, t_cg = {}, {}
-    for k, ck in variants.items():
+    for k, (ck, adj) in variants.items():
+        ro.SUBSTEP_ADJOINT = adj
         vg = jax.jit(jax.value_and_grad(lambda th, b, ck=ck: loss(th, b, checkpoint=ck)))
         t = time.perf_counter()
         comp[k] = vg.lower(theta0, batch).compile()
         t_cg[k] = time.perf_counter() - t
+    ro.SUBSTEP_ADJOINT = "hand"
     _timed(fwd_c, theta0, batch)
     for c in comp.values():
         _timed(c, theta0, batch)
@@ -339,19 +348,29 @@ def worker_gradient(a) -> dict:
             tg[k].append(_timed(c, theta0, batch)[0])
     value, grad = comp["stored"](theta0, batch)
     value_r, grad_r = comp["recompute"](theta0, batch)
+    value_a, grad_a = comp["stored_autodiff"](theta0, batch)
     jnp = jax.numpy
+    rel = lambda g, r: float(jnp.max(jnp.abs(g - r)) / jnp.max(jnp.abs(r)))
     return {"batch": n, "T": T, "horizon_s": a.horizon, "experiments": ["fast-p2p", "sine"],
             "tuned": list(names), "compile_forward_s": t_cf,
             "compile_gradient_s": t_cg["stored"], "compile_gradient_recompute_s": t_cg["recompute"],
+            "compile_gradient_stored_autodiff_s": t_cg["stored_autodiff"],
             "forward_s": tf, "gradient_s": tg["stored"], "gradient_recompute_s": tg["recompute"],
+            "gradient_stored_autodiff_s": tg["stored_autodiff"],
             "ratio_best": min(tg["stored"]) / min(tf),
             "ratio_recompute_best": min(tg["recompute"]) / min(tf),
+            "ratio_stored_autodiff_best": min(tg["stored_autodiff"]) / min(tf),
             "ratio_per_round": [g / f for g, f in zip(tg["stored"], tf)],
             "ratio_recompute_per_round": [g / f for g, f in zip(tg["recompute"], tf)],
+            "ratio_stored_autodiff_per_round": [g / f for g, f in zip(tg["stored_autodiff"], tf)],
             "stored_over_recompute_per_round": [g / r for g, r in zip(tg["stored"], tg["recompute"])],
+            "hand_over_autodiff_per_round": [
+                g / r for g, r in zip(tg["stored"], tg["stored_autodiff"])],
             "loss": float(value), "gradient": [float(g) for g in grad],
-            "gradient_max_rel_diff_vs_recompute": float(
-                jnp.max(jnp.abs(grad - grad_r)) / jnp.max(jnp.abs(grad_r))),
+            "gradient_max_rel_diff_vs_recompute": rel(grad, grad_r),
+            "gradient_max_rel_diff_vs_stored_autodiff": rel(grad, grad_a),
+            "loss_diff_vs_stored_autodiff": abs(float(value) - float(value_a)),
+            "load_before": load0,
             "gradient_finite": bool(jnp.all(jnp.isfinite(grad))),
             "checkpoint": True, "load_after": _load()}
 

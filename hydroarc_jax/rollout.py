@@ -42,7 +42,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.ad_checkpoint import checkpoint_name
 
-from . import plant, sensors
+from . import plant, plant_adjoint, sensors
 from .numerics import safe_sqrt
 from .params import PlantParams, SensorParams
 from .plant import P1, P2, V, X, XV, PlantConfig
@@ -207,16 +207,34 @@ def _substeps_fwd(c, u, truth, dt, config):
     return c_new, (checkpoint_name(inputs, _SAVED), u, truth)
 
 
+#: How :func:`_substeps_bwd` gets the state and command cotangents of a sub-step:
+#: ``"hand"`` from the hand-written adjoint of the right-hand side
+#: (:mod:`hydroarc_jax.plant_adjoint`; issue 13), ``"autodiff"`` from ``jax.vjp`` of the
+#: sub-step (the code before; read at trace time, kept for the benchmark's comparison).
+#: Valve orders other than 0, 1, 2 always use ``jax.vjp``.
+SUBSTEP_ADJOINT = "hand"
+
+
 def _substeps_bwd(dt, config, res, ct):
     """Backward rule: the sub-steps' vjps in reverse order from the stored sub-step states
-    (cotangents for the state, the command and the truth plant's parameters)."""
+    (cotangents for the state, the command and the truth plant's parameters).
+
+    The state and command cotangents come from the hand-written adjoint
+    (:func:`hydroarc_jax.plant_adjoint.substep_vjp`: one compact set of formulas instead of
+    XLA's transposed graph of the right-hand side); the parameters' from ``jax.vjp`` of the
+    sub-step with the state held, a separate computation that XLA removes when nothing
+    differentiates the truth plant (the tuner)."""
     inputs, u, truth = res
+    hand = SUBSTEP_ADJOINT == "hand" and config.valve_order in (0, 1, 2)
+    step = lambda cc, uu, tr: plant._rk4_components(cc, uu, dt, tr, config)
 
     def back(carry, c_k):
         ct_c, ct_u, ct_tr = carry
-        _, vjp = jax.vjp(lambda cc, uu, tr: plant._rk4_components(cc, uu, dt, tr, config),
-                         c_k, u, truth)
-        d_c, d_u, d_tr = vjp(ct_c)
+        if hand:
+            d_c, d_u = plant_adjoint.substep_vjp(c_k, u, dt, truth, config, ct_c)
+            (d_tr,) = jax.vjp(lambda tr: step(c_k, u, tr), truth)[1](ct_c)
+        else:
+            d_c, d_u, d_tr = jax.vjp(step, c_k, u, truth)[1](ct_c)
         return (d_c, ct_u + d_u, jax.tree_util.tree_map(jnp.add, ct_tr, d_tr)), None
 
     zero_tr = jax.tree_util.tree_map(jnp.zeros_like, truth)

@@ -1,0 +1,193 @@
+"""Hand-written adjoint of one RK4 sub-step of the truth plant (issue 13).
+
+Reverse mode through the rollout spends most of its time in the backward pass of the RK4
+sub-steps: XLA's transposed graph of :func:`hydroarc_jax.plant._rhs` (nested forward-mode
+derivatives of the linkage, the smoothed orifice law, friction) is many small kernels. This
+module gives the same vector-Jacobian product from hand-derived partial derivatives of the
+right-hand side, so that a sub-step's backward pass is one compact set of formulas:
+
+- :func:`rhs_partials` evaluates the right-hand side at a stage state together with its
+  (sparse, 6 x 7) Jacobian with respect to the state and the command, and returns the
+  transposed product as a function of the stage's output cotangent;
+- :func:`substep_vjp` runs one RK4 sub-step's four stages forward from the stored state at
+  its start and the stages' adjoints backward, giving the cotangents of the state and the
+  command.
+
+Only the state and the command are done by hand; the cotangents of the truth plant's
+parameters keep coming from ``jax.vjp`` (``rollout._substeps_bwd``), which XLA drops when
+nothing differentiates the plant (the tuner). Every valve order (0, 1, 2) is supported;
+the linkage's q', q'', q''' are closed-form for the default :func:`~hydroarc_jax.geometry.
+swing_arm_angle` and nested ``jax.jvp`` of a user-supplied ``PlantConfig.geometry``.
+``tests/test_plant_adjoint.py`` checks everything against ``jax.vjp`` of the plant's code.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from .geometry import swing_arm_angle
+from .params import PlantParams
+from .plant import P1, P2, PlantConfig
+
+_CLIP = 1e-9  # the cosine clip of geometry.swing_arm_angle
+
+
+def geometry_derivatives(x, params: PlantParams, geometry=swing_arm_angle):
+    """(q', q'', q''') of the linkage at ``x``: closed form for the swing arm, else three
+    nested ``jax.jvp`` of ``geometry``."""
+    if geometry is swing_arm_angle:
+        a, b = params.a, params.b
+        ab = a * b
+        L = params.L0 + x
+        c = (a * a + b * b - L * L) / (2.0 * ab)
+        inside = (c > -1.0 + _CLIP) & (c < 1.0 - _CLIP)
+        c = jnp.where(inside, c, 0.0)
+        # phi = arccos(c(L)), c' = -L / ab, c'' = -1 / ab, c''' = 0; r = (1 - c^2)^(-1/2)
+        c1 = -L / ab
+        c2 = -1.0 / ab
+        r = 1.0 / jnp.sqrt(1.0 - c * c)
+        r3 = r * r * r
+        c1sq = c1 * c1
+        g1 = -c1 * r
+        g2 = -c2 * r - c * c1sq * r3
+        g3 = -(3.0 * c * c1 * c2 + c1sq * c1) * r3 - 3.0 * c * c * c1sq * c1 * r3 * r * r
+        z = jnp.zeros_like(g1)
+        return jnp.where(inside, g1, z), jnp.where(inside, g2, z), jnp.where(inside, g3, z)
+    q = lambda xx: geometry(xx, params)
+    d1 = lambda xx: jax.jvp(q, (xx,), (jnp.ones_like(xx),))[1]
+    d2 = lambda xx: jax.jvp(d1, (xx,), (jnp.ones_like(xx),))
+    (g1, g2), (_, g3) = jax.jvp(d2, (x,), (jnp.ones_like(x),))
+    return g1, g2, g3
+
+
+def rhs_partials(c, u, p: PlantParams, config: PlantConfig):
+    """(k, transpose): the right-hand side ``plant._rhs(c, u, p, config)`` (the same formulas,
+    equal to rounding) and ``transpose(w) -> (ct_c, ct_u)``, the product of the transposed
+    Jacobian with respect to (state, command) with the cotangent ``w`` of k."""
+    x, v, p1, p2, xv, xvd = c
+    order = config.valve_order
+    spool = (u if order == 0 else xv) + p.valve_offset
+    g1, g2, g3 = geometry_derivatives(x, p, config.geometry)
+    J = p.J0 + p.J1
+    m_eff = J * g1 * g1
+    inv_m = 1.0 / m_eff
+
+    # friction F_f(v) and its derivative (tanh' = (1 + t)(1 - t), as JAX's rule)
+    t = jnp.tanh(v / p.eps_v)
+    rv = v / p.vs
+    ex = jnp.exp(-(rv * rv))
+    dS = p.Fs - p.Fc
+    S = p.Fc + dS * ex
+    Ff = S * t + p.b_v * v
+    Ff_v = dS * ex * (-2.0 * rv / p.vs) * t + S * ((1.0 + t) * (1.0 - t)) / p.eps_v + p.b_v
+
+    # end stops
+    below = x < 0.0
+    above = x > p.stroke
+    stop = (jnp.where(below, -p.stop_k * x - p.stop_c * v, 0.0)
+            + jnp.where(above, -p.stop_k * (x - p.stroke) - p.stop_c * v, 0.0))
+    active = jnp.where(below, 1.0, 0.0) + jnp.where(above, 1.0, 0.0)
+
+    cent = J * g1 * g2
+    force = p1 * p.A1 - p2 * p.A2 - Ff - cent * v * v + p.f_dist + stop
+    acc = force * inv_m
+    acc_x = (-J * (g2 * g2 + g1 * g3) * v * v - p.stop_k * active - 2.0 * cent * acc) * inv_m
+    acc_v = (-Ff_v - 2.0 * cent * v - p.stop_c * active) * inv_m
+    acc_p1 = p.A1 * inv_m
+    acc_p2 = -p.A2 * inv_m
+
+    # orifice flows (valve.valve_flows) and their partials
+    pos = spool >= 0
+    d1 = jnp.where(pos, p.Ps - p1, p1 - p.Pr)
+    d2 = jnp.where(pos, p2 - p.Pr, p.Ps - p2)
+    w2 = p.dp_laminar * p.dp_laminar
+    r1 = d1 * d1 + w2
+    r2 = d2 * d2 + w2
+    f1 = jnp.sqrt(jnp.sqrt(r1))
+    f2 = jnp.sqrt(jnp.sqrt(r2))
+    s1 = d1 / f1
+    s2 = d2 / f2
+    ds1 = (0.5 * d1 * d1 + w2) / (r1 * f1)  # d s / d dp of s(dp) = dp (dp^2 + w^2)^(-1/4)
+    ds2 = (0.5 * d2 * d2 + w2) / (r2 * f2)
+    q1 = p.kq1 * spool * s1
+    q2 = p.kq2 * spool * s2
+    sgn = jnp.where(pos, 1.0, -1.0)
+    q1_p1 = -sgn * p.kq1 * spool * ds1
+    q2_p2 = sgn * p.kq2 * spool * ds2
+    q1_s = p.kq1 * s1
+    q2_s = p.kq2 * s2
+
+    V1 = p.Vh1 + p.A1 * x
+    V2 = p.Vh2 - p.A2 * x
+    b1 = p.beta_e / V1
+    b2 = p.beta_e / V2
+    n1 = -p.A1 * v - p.Ctm * (p1 - p2) - p.Cem1 * (p1 - p.Pr) + q1
+    n2 = p.A2 * v + p.Ctm * (p1 - p2) - p.Cem2 * (p2 - p.Pr) - q2
+    dp1 = b1 * n1
+    dp2 = b2 * n2
+    live1 = ~((p1 <= 0.0) & (dp1 < 0.0))  # the cavitation floor zeroes the whole row
+    live2 = ~((p2 <= 0.0) & (dp2 < 0.0))
+    dp1_x = -dp1 * p.A1 / V1
+    dp2_x = dp2 * p.A2 / V2
+    dp1 = jnp.where(live1, dp1, 0.0)
+    dp2 = jnp.where(live2, dp2, 0.0)
+
+    w = 2.0 * jnp.pi * p.valve_hz
+    if order == 1:
+        dxv, dxvd = w * (u - xv), jnp.zeros_like(xvd)
+    elif order == 2:
+        dxv, dxvd = xvd, w * w * (u - xv) - 2.0 * p.valve_zeta * w * xvd
+    else:
+        dxv, dxvd = jnp.zeros_like(xv), jnp.zeros_like(xvd)
+    k = (v, acc, dp1, dp2, dxv, dxvd)
+
+    def transpose(ct):
+        wx, wv, wp1, wp2, wxv, wxvd = ct
+        wp1 = jnp.where(live1, wp1, 0.0)
+        wp2 = jnp.where(live2, wp2, 0.0)
+        e1 = b1 * wp1
+        e2 = b2 * wp2
+        ct_x = wv * acc_x + wp1 * dp1_x + wp2 * dp2_x
+        ct_v = wx + wv * acc_v - e1 * p.A1 + e2 * p.A2
+        ct_p1 = (wv * acc_p1 + e1 * (q1_p1 - p.Ctm - p.Cem1) + e2 * p.Ctm)
+        ct_p2 = (wv * acc_p2 + e1 * p.Ctm + e2 * (-p.Ctm - p.Cem2 - q2_p2))
+        ct_spool = e1 * q1_s - e2 * q2_s
+        if order == 1:
+            ct_xv, ct_xvd, ct_u = ct_spool - w * wxv, jnp.zeros_like(wxvd), w * wxv
+        elif order == 2:
+            ww = w * w
+            ct_xv = ct_spool - ww * wxvd
+            ct_xvd = wxv - 2.0 * p.valve_zeta * w * wxvd
+            ct_u = ww * wxvd
+        else:
+            ct_xv, ct_xvd, ct_u = jnp.zeros_like(wxv), jnp.zeros_like(wxvd), ct_spool
+        return (ct_x, ct_v, ct_p1, ct_p2, ct_xv, ct_xvd), ct_u
+
+    return k, transpose
+
+
+def _clamp_factor(y):
+    """d max(y, 0) / dy as JAX differentiates it (1/2 at a tie)."""
+    return jnp.where(y > 0.0, 1.0, jnp.where(y == 0.0, 0.5, 0.0))
+
+
+def substep_vjp(c, u, dt, p: PlantParams, config: PlantConfig, ct):
+    """Cotangents (of the state tuple ``c``, of ``u``) of ``plant._rk4_components(c, u, dt,
+    p, config)`` for the output cotangent ``ct`` (a tuple of six)."""
+    axpy = lambda h, kk: tuple(ci + h * ki for ci, ki in zip(c, kk))
+    k1, t1 = rhs_partials(c, u, p, config)
+    k2, t2 = rhs_partials(axpy(0.5 * dt, k1), u, p, config)
+    k3, t3 = rhs_partials(axpy(0.5 * dt, k2), u, p, config)
+    k4, t4 = rhs_partials(axpy(dt, k3), u, p, config)
+    g = list(ct)
+    for i in (P1, P2):
+        y = c[i] + (dt / 6.0) * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+        g[i] = g[i] * _clamp_factor(y)
+    h6, h3 = dt / 6.0, dt / 3.0
+    w4, u4 = t4(tuple(h6 * gi for gi in g))
+    w3, u3 = t3(tuple(h3 * gi + dt * wi for gi, wi in zip(g, w4)))
+    w2, u2 = t2(tuple(h3 * gi + 0.5 * dt * wi for gi, wi in zip(g, w3)))
+    w1, u1 = t1(tuple(h6 * gi + 0.5 * dt * wi for gi, wi in zip(g, w2)))
+    ct_c = tuple(gi + a + b_ + cc + d for gi, a, b_, cc, d in zip(g, w1, w2, w3, w4))
+    return ct_c, u1 + u2 + u3 + u4
