@@ -6,9 +6,9 @@ derivatives of the linkage, the smoothed orifice law, friction) is many small ke
 module gives the same vector-Jacobian product from hand-derived partial derivatives of the
 right-hand side, so that a sub-step's backward pass is one compact set of formulas:
 
-- :func:`rhs_partials` evaluates the right-hand side at a stage state together with its
-  (sparse, 6 x 7) Jacobian with respect to the state and the command, and returns the
-  transposed product as a function of the stage's output cotangent;
+- :func:`rhs_partials` evaluates the right-hand side at a stage state together with the
+  nonzero entries of its (sparse, 6 x 7) Jacobian with respect to the state and the
+  command; :func:`rhs_transpose` multiplies a cotangent by its transpose;
 - :func:`substep_vjp` runs one RK4 sub-step's four stages forward from the stored state at
   its start and the stages' adjoints backward, giving the cotangents of the state and the
   command.
@@ -62,9 +62,9 @@ def geometry_derivatives(x, params: PlantParams, geometry=swing_arm_angle):
 
 
 def rhs_partials(c, u, p: PlantParams, config: PlantConfig):
-    """(k, transpose): the right-hand side ``plant._rhs(c, u, p, config)`` (the same formulas,
-    equal to rounding) and ``transpose(w) -> (ct_c, ct_u)``, the product of the transposed
-    Jacobian with respect to (state, command) with the cotangent ``w`` of k."""
+    """(k, parts): the right-hand side ``plant._rhs(c, u, p, config)`` (the same formulas,
+    equal to rounding) and the partial derivatives :func:`rhs_transpose` needs (a tuple of
+    arrays: the Jacobian's entries with respect to state and command, cavitation masks)."""
     x, v, p1, p2, xv, xvd = c
     order = config.valve_order
     spool = (u if order == 0 else xv) + p.valve_offset
@@ -141,30 +141,38 @@ def rhs_partials(c, u, p: PlantParams, config: PlantConfig):
     else:
         dxv, dxvd = jnp.zeros_like(xv), jnp.zeros_like(xvd)
     k = (v, acc, dp1, dp2, dxv, dxvd)
+    parts = (acc_x, acc_v, acc_p1, acc_p2, live1, live2, dp1_x, dp2_x, b1, b2, q1_p1,
+             q2_p2, q1_s, q2_s)
+    return k, parts
 
-    def transpose(ct):
-        wx, wv, wp1, wp2, wxv, wxvd = ct
-        wp1 = jnp.where(live1, wp1, 0.0)
-        wp2 = jnp.where(live2, wp2, 0.0)
-        e1 = b1 * wp1
-        e2 = b2 * wp2
-        ct_x = wv * acc_x + wp1 * dp1_x + wp2 * dp2_x
-        ct_v = wx + wv * acc_v - e1 * p.A1 + e2 * p.A2
-        ct_p1 = (wv * acc_p1 + e1 * (q1_p1 - p.Ctm - p.Cem1) + e2 * p.Ctm)
-        ct_p2 = (wv * acc_p2 + e1 * p.Ctm + e2 * (-p.Ctm - p.Cem2 - q2_p2))
-        ct_spool = e1 * q1_s - e2 * q2_s
-        if order == 1:
-            ct_xv, ct_xvd, ct_u = ct_spool - w * wxv, jnp.zeros_like(wxvd), w * wxv
-        elif order == 2:
-            ww = w * w
-            ct_xv = ct_spool - ww * wxvd
-            ct_xvd = wxv - 2.0 * p.valve_zeta * w * wxvd
-            ct_u = ww * wxvd
-        else:
-            ct_xv, ct_xvd, ct_u = jnp.zeros_like(wxv), jnp.zeros_like(wxvd), ct_spool
-        return (ct_x, ct_v, ct_p1, ct_p2, ct_xv, ct_xvd), ct_u
 
-    return k, transpose
+def rhs_transpose(parts, ct, p: PlantParams, config: PlantConfig):
+    """(ct_c, ct_u): the transposed Jacobian of the right-hand side (``parts`` from
+    :func:`rhs_partials` at the stage state) times the cotangent ``ct`` of its value."""
+    (acc_x, acc_v, acc_p1, acc_p2, live1, live2, dp1_x, dp2_x, b1, b2, q1_p1,
+     q2_p2, q1_s, q2_s) = parts
+    order = config.valve_order
+    w = 2.0 * jnp.pi * p.valve_hz
+    wx, wv, wp1, wp2, wxv, wxvd = ct
+    wp1 = jnp.where(live1, wp1, 0.0)
+    wp2 = jnp.where(live2, wp2, 0.0)
+    e1 = b1 * wp1
+    e2 = b2 * wp2
+    ct_x = wv * acc_x + wp1 * dp1_x + wp2 * dp2_x
+    ct_v = wx + wv * acc_v - e1 * p.A1 + e2 * p.A2
+    ct_p1 = (wv * acc_p1 + e1 * (q1_p1 - p.Ctm - p.Cem1) + e2 * p.Ctm)
+    ct_p2 = (wv * acc_p2 + e1 * p.Ctm + e2 * (-p.Ctm - p.Cem2 - q2_p2))
+    ct_spool = e1 * q1_s - e2 * q2_s
+    if order == 1:
+        ct_xv, ct_xvd, ct_u = ct_spool - w * wxv, jnp.zeros_like(wxvd), w * wxv
+    elif order == 2:
+        ww = w * w
+        ct_xv = ct_spool - ww * wxvd
+        ct_xvd = wxv - 2.0 * p.valve_zeta * w * wxvd
+        ct_u = ww * wxvd
+    else:
+        ct_xv, ct_xvd, ct_u = jnp.zeros_like(wxv), jnp.zeros_like(wxvd), ct_spool
+    return (ct_x, ct_v, ct_p1, ct_p2, ct_xv, ct_xvd), ct_u
 
 
 def _clamp_factor(y):
@@ -174,20 +182,43 @@ def _clamp_factor(y):
 
 def substep_vjp(c, u, dt, p: PlantParams, config: PlantConfig, ct):
     """Cotangents (of the state tuple ``c``, of ``u``) of ``plant._rk4_components(c, u, dt,
-    p, config)`` for the output cotangent ``ct`` (a tuple of six)."""
-    axpy = lambda h, kk: tuple(ci + h * ki for ci, ki in zip(c, kk))
-    k1, t1 = rhs_partials(c, u, p, config)
-    k2, t2 = rhs_partials(axpy(0.5 * dt, k1), u, p, config)
-    k3, t3 = rhs_partials(axpy(0.5 * dt, k2), u, p, config)
-    k4, t4 = rhs_partials(axpy(dt, k3), u, p, config)
+    p, config)`` for the output cotangent ``ct`` (a tuple of six).
+
+    The four stages run forward in a rolled ``lax.scan`` that stores each stage's partial
+    derivatives (the loop materialises them once; in straight-line code XLA's CPU fusion
+    recomputes every earlier stage's cheap chains inside each later consumer: 5.8k
+    elementwise operations per sub-step instead of 2.6k), then the four stage adjoints run
+    backward as straight-line code (a second rolled loop there costs more in per-kernel
+    overhead than it saves: tuner gradient at batch 256, 0.2 s, measured 0.124 s against
+    0.136 s both rolled and 0.179 s both straight-line; ``jax.vjp``: 0.217 s)."""
+    h = jnp.array([0.5 * dt, 0.5 * dt, dt, 0.0])  # stage i+1 = c + h[i] k_i
+    wk = jnp.array([1.0, 2.0, 2.0, 1.0])  # RK4 weights (the sum as in plant._rk4_components)
+
+    def stage(carry, hw):
+        s, ksum = carry
+        hi, wi = hw
+        k, parts = rhs_partials(s, u, p, config)
+        nxt = tuple(ci + hi * ki for ci, ki in zip(c, k))
+        return (nxt, (ksum[0] + wi * k[P1], ksum[1] + wi * k[P2])), parts
+
+    z = jnp.zeros_like(c[P1])
+    (_, ksum), parts = jax.lax.scan(stage, (tuple(c), (z, z)), (h, wk))
     g = list(ct)
-    for i in (P1, P2):
-        y = c[i] + (dt / 6.0) * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
-        g[i] = g[i] * _clamp_factor(y)
-    h6, h3 = dt / 6.0, dt / 3.0
-    w4, u4 = t4(tuple(h6 * gi for gi in g))
-    w3, u3 = t3(tuple(h3 * gi + dt * wi for gi, wi in zip(g, w4)))
-    w2, u2 = t2(tuple(h3 * gi + 0.5 * dt * wi for gi, wi in zip(g, w3)))
-    w1, u1 = t1(tuple(h6 * gi + 0.5 * dt * wi for gi, wi in zip(g, w2)))
-    ct_c = tuple(gi + a + b_ + cc + d for gi, a, b_, cc, d in zip(g, w1, w2, w3, w4))
-    return ct_c, u1 + u2 + u3 + u4
+    for j, i in enumerate((P1, P2)):
+        g[i] = g[i] * _clamp_factor(c[i] + (dt / 6.0) * ksum[j])
+    g = tuple(g)
+
+    def back(carry, i):
+        w_next, acc, acc_u = carry
+        b = (dt / 6.0, dt / 3.0, dt / 3.0, dt / 6.0)[i]
+        hi = (0.5 * dt, 0.5 * dt, dt)[i] if i < 3 else None
+        a = (tuple(b * gi for gi in g) if hi is None
+             else tuple(b * gi + hi * wi for gi, wi in zip(g, w_next)))
+        w, cu = rhs_transpose(jax.tree_util.tree_map(lambda q: q[i], parts), a, p, config)
+        return w, tuple(ai + wi for ai, wi in zip(acc, w)), acc_u + cu
+
+    carry = (None, g, jnp.zeros_like(u))
+    for i in (3, 2, 1, 0):
+        carry = back(carry, i)
+    _, ct_c, ct_u = carry
+    return ct_c, ct_u
