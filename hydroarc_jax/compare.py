@@ -14,8 +14,9 @@ import numpy as np
 
 from .experiments import EXPERIMENTS
 from .params import SensorParams
-from .plant import PlantConfig
-from .simulate import describe_setup, simulate
+
+# The simulation (JAX) is imported by the functions that run it, so that the CLI's parser can
+# read the names below without starting JAX.
 
 #: The paper's experiments: (experiment, payload kg).
 PAPER_CASES = (("slow-p2p", 0.0), ("slow-p2p", 45.0), ("fast-p2p", 0.0), ("sine", 45.0))
@@ -60,6 +61,8 @@ def run_comparison(params=None, gains: dict | None = None, seed: int = 0,
     :data:`CONTROLLERS`). ``gains`` maps controller -> gains (missing: its bundled defaults,
     ``data/gains_arc1v.json`` for arc1v). Returns (records, series) with
     series[(experiment, payload)][ctrl]."""
+    from .simulate import simulate
+
     controllers = check_controllers(controllers)
     gains = gains or {}
     records, series = [], {}
@@ -122,6 +125,8 @@ def comparison_markdown(records, gains_note: str = "", params=None) -> str:
     """Our numbers beside the paper's statements, per experiment. ``params`` is the plant
     the records were simulated on (None: the bundled one), described from its values."""
     from . import io
+    from .plant import PlantConfig
+    from .simulate import describe_setup
 
     params = params if params is not None else io.load_params()
     ctrls = _controllers(records)

@@ -85,6 +85,13 @@ POSITIVE_FIELDS = (
 NONNEGATIVE_FIELDS = ("payload_kg", "Pr", "Ctm", "Cem1", "Cem2", "Fc", "Fs", "b_v")
 #: Fields that may take any finite value.
 SIGNED_FIELDS = ("valve_offset", "f_dist")
+#: Pseudo-fields of a plant perturbation that expand to several plant fields.
+PERTURB_ALIASES = {"kq": ("kq1", "kq2")}
+
+
+def perturbable_fields() -> tuple:
+    """Names a plant perturbation may name (``--perturb``): every field and the aliases."""
+    return tuple(PlantParams._fields) + tuple(PERTURB_ALIASES)
 
 
 def design_model(params: PlantParams) -> PlantParams:

@@ -26,12 +26,9 @@ import numpy as np
 from . import plant, sensors
 from .controllers import make_controller
 from .experiments import get_experiment
-from .params import PlantParams, SensorParams
+from .params import PERTURB_ALIASES, PlantParams, SensorParams, perturbable_fields  # noqa: F401
 from .plant import PlantConfig
 from .rollout import Metrics, rollout
-
-#: Pseudo-fields of a perturbation that expand to several plant fields.
-PERTURB_ALIASES = {"kq": ("kq1", "kq2")}
 
 
 class ScenarioBatch(NamedTuple):
@@ -60,10 +57,6 @@ def perturbation_set(relative: dict) -> list[dict]:
     low = {k: 1.0 - float(v) for k, v in relative.items()}
     high = {k: 1.0 + float(v) for k, v in relative.items()}
     return [{}, low, high]
-
-
-def perturbable_fields() -> tuple:
-    return tuple(PlantParams._fields) + tuple(PERTURB_ALIASES)
 
 
 def make_batch(params: PlantParams, experiments: Sequence[str], payloads_kg: Sequence[float],

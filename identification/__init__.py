@@ -14,15 +14,32 @@ Entry points::
 
 The synthetic test-log generator lives in the app layer (``hydroarc_jax.app.synth_logs``).
 See docs/identification.md for the log format and the method.
+
+The public names are imported on first use (module ``__getattr__``): the log loader
+(:mod:`identification.logs`) needs no JAX, so the CLI checks a log file's format before
+JAX starts; the fit (:mod:`identification.api`) imports it.
 """
+
+import importlib as _importlib
 
 import hydroarc_jax  # noqa: F401  (float64 before any array is built)
 
-from .api import (
-    IDENTIFIABLE, IdentificationResult, IdentifyConfig, VerdictThresholds, identify, predict,
-    segment_logs,
-)
-from .logs import Log, LoadOptions, load_log, load_logs
+#: Public name -> the submodule that defines it.
+_PUBLIC = {name: "api" for name in ("IDENTIFIABLE", "IdentificationResult", "IdentifyConfig",
+                                    "VerdictThresholds", "identify", "predict", "segment_logs")}
+_PUBLIC.update({name: "logs" for name in ("Log", "LoadOptions", "load_log", "load_logs")})
 
 __all__ = ["identify", "IdentifyConfig", "VerdictThresholds", "IdentificationResult",
            "IDENTIFIABLE", "predict", "segment_logs", "Log", "LoadOptions", "load_log", "load_logs"]
+
+
+def __getattr__(name):
+    if name in _PUBLIC:
+        value = getattr(_importlib.import_module(f".{_PUBLIC[name]}", __name__), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_PUBLIC))

@@ -184,9 +184,10 @@ def _boom(*a, **k):
 
 
 def test_unexpected_error_is_one_line_and_exit_1(tmp_path, capsys, monkeypatch):
-    from hydroarc_jax.app import simulate_cmd
+    import hydroarc_jax.simulate
 
-    monkeypatch.setattr(simulate_cmd, "simulate", _boom)
+    # simulate_cmd imports the simulation when the command runs: stub it at its definition
+    monkeypatch.setattr(hydroarc_jax.simulate, "simulate", _boom)
     out = tmp_path / "o"
     assert main(["simulate", "--duration", "0.02", "--out", str(out)]) == 1
     err = capsys.readouterr().err
@@ -196,9 +197,9 @@ def test_unexpected_error_is_one_line_and_exit_1(tmp_path, capsys, monkeypatch):
 
 
 def test_debug_flag_shows_the_traceback(tmp_path, capsys, monkeypatch):
-    from hydroarc_jax.app import simulate_cmd
+    import hydroarc_jax.simulate
 
-    monkeypatch.setattr(simulate_cmd, "simulate", _boom)
+    monkeypatch.setattr(hydroarc_jax.simulate, "simulate", _boom)
     for argv in (["--debug", "simulate"], ["simulate", "--debug"]):
         assert main(argv + ["--duration", "0.02", "--out", str(tmp_path / "o")]) == 1
         err = capsys.readouterr().err

@@ -19,10 +19,13 @@ import pytest
 
 import hydroarc_jax.app.pipeline as pipeline_mod
 import hydroarc_jax.app.synth_logs as synth_mod
+import hydroarc_jax.compare as compare_mod
 import hydroarc_jax.export as export_mod
+import hydroarc_jax.simulate as simulate_mod
 import identification
+import tuning.tune as tune_mod
 from cli_harness import check_guarantees, run_cli, tree
-from hydroarc_jax.app import outputs, simulate_cmd, sweep_cmd, tune_cmd
+from hydroarc_jax.app import outputs
 from hydroarc_jax.io import InputError, data_path
 from tuning import sweep as sweep_mod
 
@@ -32,13 +35,14 @@ LOGS = data_path("logs")
 
 @pytest.fixture
 def no_work(monkeypatch):
-    """Every command's computation raises: an output problem must be found before it."""
+    """Every command's computation raises: an output problem must be found before it.
+    (Patched where each is defined: the commands import their computation when they run.)"""
     def trap(*a, **k):
         raise AssertionError("the computation started before the output path was checked")
 
-    for mod, name in ((simulate_cmd, "simulate"), (simulate_cmd, "run_comparison"),
+    for mod, name in ((simulate_mod, "simulate"), (compare_mod, "run_comparison"),
                       (identification, "identify"), (export_mod, "export_gains"),
-                      (export_mod, "load_for_export"), (tune_cmd, "run_tuning"),
+                      (export_mod, "load_for_export"), (tune_mod, "run_tuning"),
                       (synth_mod, "synth_logs"), (sweep_mod, "sweep_grid"),
                       (pipeline_mod, "run_pipeline")):
         monkeypatch.setattr(mod, name, trap)
@@ -226,7 +230,7 @@ def test_the_lock_of_a_dead_run_is_taken_over(tmp_path, monkeypatch):
         assert (out / outputs.LOCK_NAME).exists()  # held while the run works
         raise TuningError("stopped by the test")
 
-    monkeypatch.setattr(tune_cmd, "run_tuning", stub)
+    monkeypatch.setattr(tune_mod, "run_tuning", stub)  # tune_cmd imports it when it runs
     rc, _, err = run_cli(["tune", "--out", out])
     assert rc == 1 and f"taking over the lock of hydroarc tune (pid {dead.pid}" in err
     assert not (out / outputs.LOCK_NAME).exists()  # released at the end

@@ -308,18 +308,21 @@ def trapped(monkeypatch):
     import hydroarc_jax.app.pipeline as pipeline_mod
     import hydroarc_jax.app.synth_logs as synth_mod
     import hydroarc_jax.c_controller as cc
+    import hydroarc_jax.compare as compare_mod
     import hydroarc_jax.export as export_mod
+    import hydroarc_jax.simulate as simulate_mod
     import identification
     import tuning.pareto as pareto_mod
-    from hydroarc_jax.app import simulate_cmd, tune_cmd
+    import tuning.tune as tune_mod
     from tuning import sweep as sweep_mod
 
     def trap(*a, **k):
         raise Reached("computation reached")
 
-    for mod, name in ((simulate_cmd, "simulate"), (simulate_cmd, "run_comparison"),
+    # patched where each is defined: the commands import their computation when they run
+    for mod, name in ((simulate_mod, "simulate"), (compare_mod, "run_comparison"),
                       (identification, "identify"), (export_mod, "export_gains"),
-                      (export_mod, "load_for_export"), (tune_cmd, "run_tuning"),
+                      (export_mod, "load_for_export"), (tune_mod, "run_tuning"),
                       (synth_mod, "synth_logs"), (sweep_mod, "sweep_grid"),
                       (pipeline_mod, "run_pipeline"), (pareto_mod, "pareto_front"),
                       (pareto_mod, "pick_from_dir"), (cc, "write_c_controller")):

@@ -161,8 +161,13 @@ def _stub_pipeline(monkeypatch):
         calls.append(a)
         raise _TuningCalled
 
-    monkeypatch.setattr(pipeline, "identify", lambda logs: _FailedIdent())
-    monkeypatch.setattr(pipeline, "run_tuning", run_tuning)
+    import identification
+    import tuning.tune
+
+    # run_pipeline imports its stages when it runs (no JAX for `pipeline --help`): the stubs
+    # replace them where they are defined
+    monkeypatch.setattr(identification, "identify", lambda logs: _FailedIdent())
+    monkeypatch.setattr(tuning.tune, "run_tuning", run_tuning)
     return pipeline, calls
 
 

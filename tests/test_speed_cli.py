@@ -127,36 +127,41 @@ print('RESULT', rc, 'jax' in sys.modules)
 
 
 def test_export_to_json_toml_header_csv_without_jax(tmp_path):
-    """Issue 13 target: ``hydroarc export`` to the text formats needs no JAX. Not met yet:
-    the export goes through ``io``/``params``/``controllers`` (other owners' modules), which
-    import ``jax.numpy`` at module level (docs/performance.md, "Not done"). The exports must
-    work either way; the test xfails, naming it, while JAX is imported, and passes once not."""
+    """Issue 13: ``hydroarc export`` to the text formats never imports JAX (the gains, the
+    plant, the scaled model and the reference filter's closed-form discretisation are read
+    and computed with numpy; the C controller, generated from the traced step, does)."""
     gains = ROOT / "data" / "gains_arc_paper.json"
-    imported = []
     for fmt, suffix in (("json", "json"), ("toml", "toml"), ("c-header", "h"), ("csv", "csv")):
         out = tmp_path / f"g.{suffix}"
         rc, jax_imported = _jax_after(["export", str(gains), "--format", fmt, "--force",
                                        "--out", str(out)], tmp_path)
         assert rc == 0 and out.stat().st_size > 0, (fmt, rc)
-        imported.append(jax_imported)
-    if any(imported):
-        import pytest
-
-        pytest.xfail("hydroarc export still imports JAX (io/params/controllers import "
-                     "jax.numpy at module level)")
+        assert not jax_imported, f"hydroarc export --format {fmt} imported JAX"
 
 
-def test_subcommand_argument_errors_without_jax(tmp_path):
-    """Issue 13 target: an argument error of a subcommand exits 2 before JAX is imported.
-    Not met yet for the same reason (the subcommands' parsers use ``options``, which imports
-    ``io`` and the controller registry); exit 2 is checked either way."""
-    imported = []
-    for argv in (["simulate", "--bogus"], ["export"], ["tune", "--no-such-flag"]):
-        rc, jax_imported = _jax_after(argv, tmp_path)
-        assert rc == 2, (argv, rc)
-        imported.append(jax_imported)
-    if any(imported):
-        import pytest
+#: Every subcommand, with the arguments that make it get past argparse.
+SUBCOMMANDS = ("simulate", "compare", "identify", "synth-logs", "tune", "sweep", "export",
+               "pipeline")
 
-        pytest.xfail("argument errors inside a subcommand still import JAX (the command "
-                     "modules and options import io/params, which import jax.numpy)")
+
+def test_subcommand_help_and_argument_errors_without_jax(tmp_path):
+    """Issue 13: ``hydroarc CMD --help`` (exit 0) and an argument error inside a subcommand
+    (exit 2) answer before JAX or matplotlib is imported, for every subcommand: the parsers
+    read only settings modules (tuning.config/limits/objective/sweep_spec, app.run_plan, the
+    registry, io, params), and each command imports its computation when it runs."""
+    for cmd in SUBCOMMANDS:
+        for argv, code in (([cmd, "--help"], 0), ([cmd, "--no-such-flag"], 2)):
+            out = _py(f"""
+import sys
+from hydroarc_jax.app.cli import main
+try:
+    rc = main({argv!r})
+except SystemExit as e:
+    rc = e.code
+print('RESULT', rc, 'jax' in sys.modules, 'matplotlib' in sys.modules)
+""")
+            line = [ln for ln in out.splitlines() if ln.startswith("RESULT")][-1].split()
+            assert int(line[1]) == code, (argv, line)
+            assert line[2:] == ["False", "False"], (argv, "jax / matplotlib imported", line)
+    rc, jax_imported = _jax_after(["export"], tmp_path)  # a missing argument
+    assert rc == 2 and not jax_imported

@@ -21,10 +21,21 @@ from typing import Mapping, Sequence
 
 from hydroarc_jax.experiments import get_experiment
 
-from .constraints import Limits
-from .loss import LossWeights, parse_objective
+from .limits import Limits
+from .objective import LossWeights, parse_objective
+
+# No JAX import here or in the modules above: the CLI reads these settings and their defaults
+# (hydroarc tune --help, argument errors) without starting JAX.
 
 METHODS = ("adam", "cma", "hybrid")
+#: The file a tuning run checkpoints to inside its output folder.
+CHECKPOINT_FILE = "checkpoint.json"
+#: The held-out gate's payloads (kg): between and beyond the training ones.
+HELDOUT_PAYLOADS_KG = (0.0, 7.5, 22.5, 37.5, 45.0)
+
+
+class TuningError(RuntimeError):
+    """The tuning cannot proceed (for example a non-finite gradient at the initial gains)."""
 
 #: The default training experiments: each holds still after its move (fast-p2p 2.9 s,
 #: slow-p2p 1.3 s inside 4 s) or exercises reversals (the sine's first period).
@@ -274,6 +285,6 @@ def _describe_gains(g):
             for k, v in g._asdict().items()}
 
 
-__all__ = ["METHODS", "ScenarioConfig", "OptimiserConfig", "CheckpointConfig",
+__all__ = ["METHODS", "CHECKPOINT_FILE", "HELDOUT_PAYLOADS_KG", "TuningError", "ScenarioConfig", "OptimiserConfig", "CheckpointConfig",
            "ValidationConfig", "DEFAULT_TRAIN_EXPERIMENTS", "DEFAULT_TRAIN_PAYLOADS_KG",
            "DEFAULT_TRAIN_PERTURBATIONS", "corners"]

@@ -14,8 +14,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import jax.numpy as jnp
 import numpy as np
+
+# jax.numpy is imported where the gains are built (traced code), not here: the CLI reads the
+# default tuned sets without starting JAX.
 
 from hydroarc_jax.controllers.registry import (
     CONTROLLER_NAMES, controller_spec, gain_names, gain_specs, get_gain, is_arc, set_gains,
@@ -104,6 +106,8 @@ class GainSpace:
 
     def gains_numpy(self, theta):
         """Gains with plain numpy/float leaves, ready for ``io.save_gains``."""
+        import jax.numpy as jnp
+
         g = self.to_gains(jnp.asarray(theta))
         return type(g)(*(np.asarray(v, dtype=float) for v in g))
 
@@ -111,6 +115,8 @@ class GainSpace:
 def gains_from_theta(theta, base, names):
     """``base`` with the gains ``names`` replaced by exp(theta) (traceable in theta and base;
     ``names`` is static)."""
+    import jax.numpy as jnp
+
     return set_gains(base, {n: jnp.exp(theta[i]) for i, n in enumerate(names)})
 
 

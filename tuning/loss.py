@@ -40,7 +40,7 @@ that and never applies it (see ``tuning.tune``).
 from __future__ import annotations
 
 import math
-from typing import NamedTuple, Sequence
+from typing import Sequence
 
 import jax
 import jax.numpy as jnp
@@ -54,6 +54,8 @@ from hydroarc_jax.scenarios import (  # noqa: F401  (re-exported: the tuner's ba
 )
 from hydroarc_jax.scenarios import perturbation_set as _perturbation_set
 
+from .objective import LossWeights, parse_objective  # noqa: F401  (re-exported)
+
 #: The truth plant of the tuning loop: the plant file's first-order valve (its bandwidth
 #: ``valve_hz`` is a field of PlantParams), which the ARC design ignores.
 TRUTH_CONFIG = PlantConfig(valve_order=1)
@@ -62,23 +64,6 @@ TRUTH_CONFIG = PlantConfig(valve_order=1)
 #: flow gains scale the flow-to-pressure gain (theta3) in the same direction, so "all low" and
 #: "all high" bracket the loop gain the controller meets (beta_e +-20 %, kq +-5 %).
 DEFAULT_PERTURBATION = {"beta_e": 0.20, "kq": 0.05}
-
-
-class LossWeights(NamedTuple):
-    """Weights of the per-scenario loss terms (see the module docstring for the formula)."""
-
-    rms: float = 1.0  # per mm RMS tracking error
-    max: float = 1.0  # per mm max tracking error
-    chatter: float = 0.2  # per V RMS of the command increments
-    saturation: float = 2.0  # per unit share of samples at the valve limit
-    pressure: float = 1.0  # per MPa below the floor or above supply
-    diverged: float = 10.0  # per diverged scenario
-    ref_rms: float = 0.0  # per mm RMS error against the unfiltered xLd (set it when tuning wf)
-    p_floor: float = 1.0e5  # Pa: pressures below this count as cavitation risk
-    #: measure tracking from the rollout's settle window on (``max_error_settled``,
-    #: ``rms_error_settled``: sample 0's position noise is not a tracking error); False: the
-    #: raw whole-run errors of earlier releases
-    settled: bool = True
 
 
 def perturbation_set(relative: dict | None) -> list[dict]:
@@ -98,22 +83,6 @@ def per_scenario_loss(m: Metrics, supply_pa, w: LossWeights = LossWeights()):
             + w.chatter * m.du_rms + w.saturation * m.saturation_fraction
             + w.pressure * pressure + w.diverged * m.diverged.astype(float)
             + w.ref_rms * m.rms_error_ref * 1e3)
-
-
-def parse_objective(text: str):
-    """'mean' | 'worst' | 'cvar:ALPHA' (0 < ALPHA <= 1) -> (kind, alpha). ValueError if bad."""
-    text = text.strip().lower()
-    if text in ("mean", "worst"):
-        return (text, 1.0)
-    if text.startswith("cvar:"):
-        try:
-            alpha = float(text[5:])
-        except ValueError:
-            alpha = float("nan")
-        if not 0.0 < alpha <= 1.0:
-            raise ValueError(f"cvar level must be in (0, 1], got {text[5:]!r}")
-        return ("cvar", alpha)
-    raise ValueError(f"unknown objective {text!r}; valid: mean, worst, cvar:ALPHA")
 
 
 def aggregate(losses, objective=("mean", 1.0)):

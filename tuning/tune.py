@@ -59,8 +59,8 @@ from hydroarc_jax.plant import PlantConfig
 from hydroarc_jax.simulate import describe_setup
 
 from .cma_search import cma_search, coordinate_stds
-from .config import (CheckpointConfig, OptimiserConfig, ScenarioConfig, ValidationConfig,
-                     corners)
+from .config import (CHECKPOINT_FILE, CheckpointConfig, OptimiserConfig, ScenarioConfig,
+                     TuningError, ValidationConfig, corners)
 from .constraints import ALState, Limits, al_update, better, violation
 from .gain_space import GainSpace, gains_from_theta
 from .loss import DEFAULT_PERTURBATION, TRUTH_CONFIG, LossWeights, batch_loss, parse_objective
@@ -69,7 +69,6 @@ from .validate import ValidationReport, heldout_seeds
 from .validate import validate as run_validation
 
 DEFAULT_PAYLOADS_KG = (0.0, 15.0, 30.0, 45.0)
-CHECKPOINT_FILE = "checkpoint.json"
 CHECKPOINT_FORMAT = "hydroarc.tune_checkpoint"
 CHECKPOINT_VERSION = 2
 HISTORY_COLUMNS = ("iteration", "phase", "loss", "objective", "violation", "best_loss",
@@ -77,10 +76,6 @@ HISTORY_COLUMNS = ("iteration", "phase", "loss", "objective", "violation", "best
                    "pinned_fraction", "step_scale", "skipped", "mu")
 #: Settings that may grow on resume (extend a run) without changing the fingerprint.
 EXTENSIBLE = ("iterations", "polish_iterations", "checkpoint_every")
-
-
-class TuningError(RuntimeError):
-    """The tuning cannot proceed (for example a non-finite gradient at the initial gains)."""
 
 
 @dataclass

@@ -41,11 +41,10 @@ from hydroarc_jax.plant import PlantConfig
 
 from .acceptance import (AcceptanceReport, AcceptanceSpec, _json_safe, evaluate_acceptance,
                          feasibility_table, metric_rows)
+from .config import HELDOUT_PAYLOADS_KG  # noqa: F401  (re-exported; held-out payloads)
 from .loss import (TRUTH_CONFIG, LossWeights, aggregate, make_batch, per_scenario_loss,
                    scenario_metrics)
 
-#: Held-out payloads: between the tuning payloads and both extremes of the rating.
-HELDOUT_PAYLOADS_KG = (0.0, 7.5, 22.5, 37.5, 45.0)
 HELDOUT_SEED_BASE = 1000
 DEFAULT_EXPERIMENTS = ("fast-p2p", "sine")  # the tuner's default training experiments
 

@@ -227,7 +227,7 @@ def identify_main(args) -> int:
 
 
 def register(subparsers) -> None:
-    from .synth_logs import DEFAULT_SPEEDS
+    from .run_plan import DEFAULT_SPEEDS
 
     p = subparsers.add_parser("synth-logs", help="write synthetic constant-velocity test logs",
                               description=SYNTH_HELP,

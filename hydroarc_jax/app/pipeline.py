@@ -22,11 +22,10 @@ from typing import Callable, Sequence
 
 from hydroarc_jax import io
 from hydroarc_jax.export import export_gains
-from hydroarc_jax.plots import save_figure, tracking_figure
-from hydroarc_jax.simulate import simulate
-from identification import identify
 from tuning.config import CheckpointConfig, OptimiserConfig, ScenarioConfig, ValidationConfig
-from tuning.tune import run_tuning, write_outputs
+
+# The stages (identification, tuning, simulation: JAX; the figures: matplotlib) are imported
+# by run_pipeline, not here: `hydroarc pipeline --help` reads this module's defaults.
 
 #: The demo's tuning (``make demo``): CMA-ES on the default training batch (fast-p2p and
 #: slow-p2p, 4 s each: every move and its standstill; the sine at its full 16 s, because
@@ -130,6 +129,11 @@ def run_pipeline(logs: Sequence | str | Path | None = None, out_dir: str | Path 
         holds the reason, ``gains_file`` is None (``hydroarc pipeline`` exits 1).
     Returns a :class:`PipelineResult`; the summary is ``OUT/report.md``.
     """
+    from hydroarc_jax.plots import save_figure, tracking_figure
+    from hydroarc_jax.simulate import simulate
+    from identification import identify
+    from tuning.tune import run_tuning, write_outputs
+
     scen_kw = {k: v for k, v in (("horizon_s", horizon_s), ("seeds", seeds),
                                  ("payloads_kg", None if payloads_kg is None else tuple(payloads_kg)),
                                  ("experiments", None if experiments is None else tuple(experiments)))

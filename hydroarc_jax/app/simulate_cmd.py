@@ -7,13 +7,13 @@ import sys
 from pathlib import Path
 
 from hydroarc_jax import io
-from hydroarc_jax.compare import (CONTROLLERS, LABELS, PAPER_CASES, comparison_markdown,
-                                  run_comparison)
+from hydroarc_jax.compare import CONTROLLERS, LABELS, PAPER_CASES
 from hydroarc_jax.experiments import EXPERIMENT_NAMES
-from hydroarc_jax.plots import save_figure, series_to_csv, tracking_figure
-from hydroarc_jax.simulate import simulate
 
 from . import options, outputs
+
+# The simulation (JAX) and the figures (matplotlib) are imported by the commands, not here:
+# `hydroarc simulate --help` and an argument error answer without starting either.
 
 
 def register(sub):
@@ -132,6 +132,9 @@ def cmd_simulate(args) -> int:
     gains = io.load_gains(args.gains, args.controller)[1] if args.gains else None
     outputs.claim(prog, args.out, inputs=(args.params, args.gains), files=SIMULATE_FILES,
                   lock=False)
+    from hydroarc_jax.plots import save_figure, series_to_csv, tracking_figure
+    from hydroarc_jax.simulate import simulate
+
     res = simulate(args.controller, args.experiment, payload, params=params,
                    gains=gains, seed=args.seed, duration=duration, config=config)
     res.summary["params_file"] = str(args.params or io.data_path(io.DEFAULT_PARAMS_FILE))
@@ -182,6 +185,9 @@ def cmd_compare(args) -> int:
                   inputs=(args.params, args.arc_gains, args.arc1v_gains, args.pid_gains),
                   files=COMPARE_FILES, patterns=COMPARE_PATTERNS, lock=False)
     from tqdm import tqdm
+
+    from hydroarc_jax.compare import comparison_markdown, run_comparison
+    from hydroarc_jax.plots import save_figure, tracking_figure
 
     bar = tqdm(total=len(PAPER_CASES) * len(controllers), desc="compare", unit="run")
 

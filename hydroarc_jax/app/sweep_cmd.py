@@ -12,10 +12,12 @@ import numpy as np
 from hydroarc_jax import io, limits
 from hydroarc_jax.controllers.registry import gain_names, gain_specs
 from hydroarc_jax.experiments import EXPERIMENT_NAMES
-from tuning import distributed as dist
-from tuning import sweep as sw
+from tuning import sweep_spec as sw
 
 from . import options, outputs
+
+# The grid specs and their checks (tuning.sweep_spec) need no JAX: --help, argument and input
+# errors answer before JAX starts; the evaluation is imported when the sweep runs.
 
 
 def _names_text(controller: str) -> str:
@@ -149,9 +151,11 @@ def _divergence_summary(res) -> str:
 
 
 def cmd_sweep(args) -> int:
+    grid, fixed, payloads, experiments, params, base, out = _parse(args)
+    from tuning import distributed as dist
+    from tuning import sweep
     from tuning.sweep_report import write_sweep_outputs
 
-    grid, fixed, payloads, experiments, params, base, out = _parse(args)
     if args.distributed:  # before any JAX computation
         dist.initialize(dist.config_from_args(args))
     if not args.distributed or dist.is_main_process():  # the process that writes
@@ -163,13 +167,13 @@ def cmd_sweep(args) -> int:
     print(f"sweep: {n} points x {len(payloads)} payloads x {len(experiments)} experiments x "
           f"{args.seeds} seeds = {n * len(payloads) * len(experiments) * args.seeds} rollouts",
           file=sys.stderr)
-    settings = sw.SweepConfig(payloads_kg=tuple(payloads), experiments=tuple(experiments),
-                              seeds=tuple(range(args.seeds)), duration=args.duration,
-                              chunk_size=args.chunk_size, rank_by=args.rank_by,
-                              allow_payload_outside=args.allow_payload_outside)
-    res = sw.sweep_grid(args.controller, grid, fixed, params=params, base_gains=base,
-                        settings=settings, progress=True,
-                        evaluate=dist.evaluate_points_distributed if args.distributed else None)
+    settings = sweep.SweepConfig(payloads_kg=tuple(payloads), experiments=tuple(experiments),
+                                 seeds=tuple(range(args.seeds)), duration=args.duration,
+                                 chunk_size=args.chunk_size, rank_by=args.rank_by,
+                                 allow_payload_outside=args.allow_payload_outside)
+    res = sweep.sweep_grid(args.controller, grid, fixed, params=params, base_gains=base,
+                           settings=settings, progress=True,
+                           evaluate=dist.evaluate_points_distributed if args.distributed else None)
     if args.distributed and not dist.is_main_process():
         return 0  # every process holds the gathered result; process 0 writes it
     paths = write_sweep_outputs(res, out, params_file=args.params, plots=not args.no_plots)

@@ -10,17 +10,18 @@ from pathlib import Path
 
 from hydroarc_jax.experiments import EXPERIMENT_NAMES
 from hydroarc_jax.io import InputError
-from hydroarc_jax.scenarios import perturbable_fields
-from tuning.config import (DEFAULT_TRAIN_EXPERIMENTS, DEFAULT_TRAIN_PAYLOADS_KG, METHODS,
-                           CheckpointConfig, OptimiserConfig, ScenarioConfig, ValidationConfig,
-                           corners)
-from tuning.constraints import Limits
+from hydroarc_jax.params import perturbable_fields
+from tuning.config import (CHECKPOINT_FILE, DEFAULT_TRAIN_EXPERIMENTS, DEFAULT_TRAIN_PAYLOADS_KG,
+                           HELDOUT_PAYLOADS_KG, METHODS, CheckpointConfig, OptimiserConfig,
+                           ScenarioConfig, TuningError, ValidationConfig, corners)
 from tuning.gain_space import DEFAULT_TUNED, tunable_names
-from tuning.loss import LossWeights, parse_objective
-from tuning.tune import CHECKPOINT_FILE, TuningError, run_tuning, write_outputs
-from tuning.validate import HELDOUT_PAYLOADS_KG
+from tuning.limits import Limits
+from tuning.objective import LossWeights, parse_objective
 
 from . import options, outputs
+
+# Only settings modules above (no JAX): `hydroarc tune --help` and argument errors answer
+# without starting JAX; the tuner itself is imported when a run starts.
 
 #: The default method: the one with the best validated objective per wall-clock second in
 #: benchmarks/tune_methods.py (see docs/tuning.md, "Methods").
@@ -279,6 +280,8 @@ def run(args) -> int:
 
     if sweep is not None:
         return _run_pareto(args, controller, scen, opt, ck, val, sweep, n_dev)
+    from tuning.tune import run_tuning, write_outputs
+
     try:
         result = run_tuning(controller, args.params, args.init, scen, opt, ck, val,
                             progress=not args.quiet)
