@@ -9,9 +9,10 @@ otherwise ``JAX_ENABLE_X64=1`` is set in the environment, which JAX reads when i
 imported. The public names below are imported on first use (module ``__getattr__``).
 """
 
-import importlib as _importlib
 import os as _os
 import sys as _sys
+
+from .lazy import lazy_exports as _lazy_exports  # importlib only: no JAX
 
 if "jax" in _sys.modules:
     _sys.modules["jax"].config.update("jax_enable_x64", True)
@@ -25,19 +26,5 @@ _PUBLIC = {"ArcGains": "params", "PidGains": "params", "PlantParams": "params",
            "SensorParams": "params", "design_model": "params", "PlantConfig": "plant"}
 __all__ = ["ArcGains", "PidGains", "PlantParams", "SensorParams", "PlantConfig", "design_model"]
 
+__getattr__, __dir__ = _lazy_exports(__name__, _PUBLIC, submodules=True)
 
-def __getattr__(name):
-    if name in _PUBLIC:
-        value = getattr(_importlib.import_module(f".{_PUBLIC[name]}", __name__), name)
-        globals()[name] = value
-        return value
-    try:  # a submodule, as `import hydroarc_jax; hydroarc_jax.rollout` used to allow
-        return _importlib.import_module(f".{name}", __name__)
-    except ModuleNotFoundError as e:
-        if e.name != f"{__name__}.{name}":
-            raise
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}") from None
-
-
-def __dir__():
-    return sorted(set(globals()) | set(_PUBLIC))

@@ -20,9 +20,8 @@ The public names are imported on first use (module ``__getattr__``): the log loa
 JAX starts; the fit (:mod:`identification.api`) imports it.
 """
 
-import importlib as _importlib
-
 import hydroarc_jax  # noqa: F401  (float64 before any array is built)
+from hydroarc_jax.lazy import lazy_exports
 
 #: Public name -> the submodule that defines it.
 _PUBLIC = {name: "api" for name in ("IDENTIFIABLE", "IdentificationResult", "IdentifyConfig",
@@ -31,15 +30,4 @@ _PUBLIC.update({name: "logs" for name in ("Log", "LoadOptions", "load_log", "loa
 
 __all__ = ["identify", "IdentifyConfig", "VerdictThresholds", "IdentificationResult",
            "IDENTIFIABLE", "predict", "segment_logs", "Log", "LoadOptions", "load_log", "load_logs"]
-
-
-def __getattr__(name):
-    if name in _PUBLIC:
-        value = getattr(_importlib.import_module(f".{_PUBLIC[name]}", __name__), name)
-        globals()[name] = value
-        return value
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
-def __dir__():
-    return sorted(set(globals()) | set(_PUBLIC))
+__getattr__, __dir__ = lazy_exports(__name__, _PUBLIC)

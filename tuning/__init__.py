@@ -14,7 +14,7 @@ The settings modules (config, limits, objective, sweep_spec) import no JAX, so t
 and checks its flags without starting it; the public names below are imported on first use.
 """
 
-import importlib as _importlib
+from hydroarc_jax.lazy import lazy_exports
 
 #: Public name -> the submodule that defines it.
 _PUBLIC = {"CheckpointConfig": "config", "OptimiserConfig": "config",
@@ -27,15 +27,4 @@ _PUBLIC = {"CheckpointConfig": "config", "OptimiserConfig": "config",
 # is the module); import them from their modules.
 
 __all__ = list(_PUBLIC)
-
-
-def __getattr__(name):
-    if name in _PUBLIC:
-        value = getattr(_importlib.import_module(f".{_PUBLIC[name]}", __name__), name)
-        globals()[name] = value
-        return value
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
-def __dir__():
-    return sorted(set(globals()) | set(_PUBLIC))
+__getattr__, __dir__ = lazy_exports(__name__, _PUBLIC)

@@ -9,8 +9,7 @@ controller classes, which do, are imported on first use (module ``__getattr__``)
 layers that only name controllers (the exports, the CLI's parsers) never start JAX.
 """
 
-import importlib as _importlib
-
+from ..lazy import lazy_exports
 from .registry import CONTROLLER_NAMES, CONTROLLERS, controller_spec, is_arc
 from .scaling import SC3, SC4
 
@@ -18,14 +17,7 @@ from .scaling import SC3, SC4
 _LAZY = {"ArcController": "arc", "ArcState": "arc", "ArcValveController": "arc_valve",
          "ArcValveState": "arc_valve", "VALVE_VARIANTS": "arc_valve",
          "PidController": "pid", "PidState": "pid", "classical_pid_gains": "pid"}
-
-
-def __getattr__(name):
-    if name in _LAZY:
-        value = getattr(_importlib.import_module(f".{_LAZY[name]}", __name__), name)
-        globals()[name] = value
-        return value
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+__getattr__, __dir__ = lazy_exports(__name__, _LAZY)
 
 
 def make_controller(name: str, gains, model, Ts: float = 1e-3, geometry=None, **options):
@@ -54,7 +46,3 @@ __all__ = ["ArcController", "ArcState", "ArcValveController", "ArcValveState", "
            "PidState", "classical_pid_gains", "VALVE_VARIANTS",
            "make_controller", "CONTROLLER_NAMES", "CONTROLLERS", "controller_spec", "is_arc",
            "SC3", "SC4"]
-
-
-def __dir__():
-    return sorted(set(globals()) | set(_LAZY))
