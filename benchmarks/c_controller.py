@@ -49,9 +49,9 @@ sys.path.insert(0, str(ROOT))
 
 from hydroarc_jax import PlantConfig, SensorParams, io, plant, sensors  # noqa: E402
 from hydroarc_jax.c_controller import write_c_controller  # noqa: E402
+from hydroarc_jax.c_controller.replay import record_closed_loop  # noqa: E402
 from hydroarc_jax.controllers import make_controller  # noqa: E402
 from hydroarc_jax.experiments import get_experiment  # noqa: E402
-from hydroarc_jax.plant import X  # noqa: E402
 from hydroarc_jax.reference import filter_sequence  # noqa: E402
 
 TS = 1e-3
@@ -102,22 +102,8 @@ int main(int argc, char **argv)
 
 
 def _record(ctrl, truth, s0, x_ref, noise):
-    """The rollout's closed loop, recording the raw readings and the command per sample."""
-    sens0 = sensors.init(s0, noise[0], SP)
-    y0, _ = sensors.measure(sens0, s0, noise[0], SP, TS)
-    c0 = ctrl.init(y0)
-    refs = filter_sequence(ctrl.reference_init(c0, y0), x_ref, ctrl.gains.wf, TS)
-
-    def body(carry, inp):
-        s, sens, c = carry
-        ref, nz = inp
-        raw = jnp.stack(sensors._raw(s, nz, SP))
-        y, sens = sensors.measure(sens, s, nz, SP, TS)
-        u, c, _ = ctrl.step(c, y, ref)
-        u = jnp.where(jnp.isfinite(u), u, 0.0)
-        return (plant.step(s, u, TS, truth, CONFIG), sens, c), (raw, u, s[X])
-
-    return jax.lax.scan(body, (s0, sens0, c0), (refs, noise))[1]
+    """The rollout's closed loop: the raw readings, the command and x per sample."""
+    return record_closed_loop(ctrl, truth, s0, x_ref, noise, SP, CONFIG, TS)[:3]
 
 
 def _controller_only(ctrl, raw, x_ref):

@@ -26,11 +26,11 @@ import pytest
 
 from hydroarc_jax import io, plant, sensors
 from hydroarc_jax.c_controller import CONTROLLERS, render_c_controller, write_c_controller
+from hydroarc_jax.c_controller.replay import record_closed_loop
 from hydroarc_jax.controllers import make_controller
 from hydroarc_jax.experiments import get_experiment
 from hydroarc_jax.params import ArcValveGains
 from hydroarc_jax.plant import X
-from hydroarc_jax.reference import filter_sequence
 from hydroarc_jax.rollout import rollout_jit
 from test_c_controller import (CLOSED_LOOP_TOL_M, CONFIG, FLOAT_TOL_M, PARAMS, REPLAY_TOL_V,
                                SP, TS, WINDOW, CLib, _compile)
@@ -60,27 +60,10 @@ def _inputs():
 
 
 def _record(ctrl, truth, s0, x_ref, noise):
-    """The rollout's closed loop, recording the raw readings, the command, x, x1d and the
-    complete controller state before each sample in the C struct's order (estimator,
-    filter, the state's leaves in jax.tree_util order)."""
-    sens0 = sensors.init(s0, noise[0], SP)
-    y0, _ = sensors.measure(sens0, s0, noise[0], SP, TS)
-    c0 = ctrl.init(y0)
-    refs = filter_sequence(ctrl.reference_init(c0, y0), x_ref, ctrl.gains.wf, TS)
-
-    def body(carry, inp):
-        s, sens, c = carry
-        ref, nz = inp
-        raw = jnp.stack(sensors._raw(s, nz, SP))
-        cstate = jnp.concatenate([sens.est, ref[:3]]
-                                 + [jnp.ravel(leaf) for leaf in jax.tree_util.tree_leaves(c)])
-        y, sens = sensors.measure(sens, s, nz, SP, TS)
-        u, c, _ = ctrl.step(c, y, ref)
-        u = jnp.where(jnp.isfinite(u), u, 0.0)
-        return (plant.step(s, u, TS, truth, CONFIG), sens, c), (raw, u, s[X], ref[0], cstate)
-
-    _, out = jax.lax.scan(body, (s0, sens0, c0), (refs, noise))
-    return out
+    """(raw, u, x, x1d, state) of the rollout's closed loop (same calls, same order; the
+    controller state before each sample in the C struct's order): see
+    :func:`hydroarc_jax.c_controller.replay.record_closed_loop`."""
+    return record_closed_loop(ctrl, truth, s0, x_ref, noise, SP, CONFIG, TS)
 
 
 class _Setup(dict):
