@@ -38,20 +38,21 @@ def geometry_derivatives(x, params: PlantParams, geometry=swing_arm_angle):
     nested ``jax.jvp`` of ``geometry``."""
     if geometry is swing_arm_angle:
         a, b = params.a, params.b
-        ab = a * b
+        inv_ab = 1.0 / (a * b)
         L = params.L0 + x
-        c = (a * a + b * b - L * L) / (2.0 * ab)
+        c = (a * a + b * b - L * L) * (0.5 * inv_ab)
         inside = (c > -1.0 + _CLIP) & (c < 1.0 - _CLIP)
         c = jnp.where(inside, c, 0.0)
         # phi = arccos(c(L)), c' = -L / ab, c'' = -1 / ab, c''' = 0; r = (1 - c^2)^(-1/2)
-        c1 = -L / ab
-        c2 = -1.0 / ab
-        r = 1.0 / jnp.sqrt(1.0 - c * c)
-        r3 = r * r * r
+        c1 = -L * inv_ab
+        c2 = -inv_ab
+        r = jax.lax.rsqrt(1.0 - c * c)
+        r2 = r * r
+        r3 = r2 * r
         c1sq = c1 * c1
         g1 = -c1 * r
         g2 = -c2 * r - c * c1sq * r3
-        g3 = -(3.0 * c * c1 * c2 + c1sq * c1) * r3 - 3.0 * c * c * c1sq * c1 * r3 * r * r
+        g3 = -(3.0 * c * c1 * c2 + c1sq * c1 + 3.0 * c * c * c1sq * c1 * r2) * r3
         z = jnp.zeros_like(g1)
         return jnp.where(inside, g1, z), jnp.where(inside, g2, z), jnp.where(inside, g3, z)
     q = lambda xx: geometry(xx, params)
@@ -64,74 +65,81 @@ def geometry_derivatives(x, params: PlantParams, geometry=swing_arm_angle):
 def rhs_partials(c, u, p: PlantParams, config: PlantConfig):
     """(k, parts): the right-hand side ``plant._rhs(c, u, p, config)`` (the same formulas,
     equal to rounding) and the partial derivatives :func:`rhs_transpose` needs (a tuple of
-    arrays: the Jacobian's entries with respect to state and command, cavitation masks)."""
+    arrays: the Jacobian's nonzero entries with respect to state and command, the rows of
+    the pressures zeroed where the cavitation floor holds).
+
+    Written for XLA's CPU backend, where each divide, square root or transcendental with
+    several users is a kernel of its own: divisions by parameters are multiplications by
+    their reciprocals, 1/sqrt is ``rsqrt``, the orifice law takes one rsqrt and one sqrt."""
     x, v, p1, p2, xv, xvd = c
     order = config.valve_order
     spool = (u if order == 0 else xv) + p.valve_offset
     g1, g2, g3 = geometry_derivatives(x, p, config.geometry)
     J = p.J0 + p.J1
-    m_eff = J * g1 * g1
-    inv_m = 1.0 / m_eff
+    inv_m = 1.0 / (J * g1 * g1)
 
     # friction F_f(v) and its derivative (tanh' = (1 + t)(1 - t), as JAX's rule)
-    t = jnp.tanh(v / p.eps_v)
-    rv = v / p.vs
+    inv_eps = 1.0 / p.eps_v
+    inv_vs = 1.0 / p.vs
+    t = jnp.tanh(v * inv_eps)
+    rv = v * inv_vs
     ex = jnp.exp(-(rv * rv))
     dS = p.Fs - p.Fc
     S = p.Fc + dS * ex
     Ff = S * t + p.b_v * v
-    Ff_v = dS * ex * (-2.0 * rv / p.vs) * t + S * ((1.0 + t) * (1.0 - t)) / p.eps_v + p.b_v
+    Ff_v = dS * ex * (-2.0 * inv_vs) * rv * t + S * ((1.0 + t) * (1.0 - t)) * inv_eps + p.b_v
 
     # end stops
     below = x < 0.0
     above = x > p.stroke
     stop = (jnp.where(below, -p.stop_k * x - p.stop_c * v, 0.0)
             + jnp.where(above, -p.stop_k * (x - p.stroke) - p.stop_c * v, 0.0))
-    active = jnp.where(below, 1.0, 0.0) + jnp.where(above, 1.0, 0.0)
+    active = jnp.where(below | above, 1.0, 0.0)
 
     cent = J * g1 * g2
     force = p1 * p.A1 - p2 * p.A2 - Ff - cent * v * v + p.f_dist + stop
     acc = force * inv_m
     acc_x = (-J * (g2 * g2 + g1 * g3) * v * v - p.stop_k * active - 2.0 * cent * acc) * inv_m
     acc_v = (-Ff_v - 2.0 * cent * v - p.stop_c * active) * inv_m
-    acc_p1 = p.A1 * inv_m
-    acc_p2 = -p.A2 * inv_m
 
-    # orifice flows (valve.valve_flows) and their partials
+    # orifice flows (valve.valve_flows): s(d) = d r^(-1/4), s'(d) = (d^2 / 2 + w^2) r^(-5/4)
     pos = spool >= 0
     d1 = jnp.where(pos, p.Ps - p1, p1 - p.Pr)
     d2 = jnp.where(pos, p2 - p.Pr, p.Ps - p2)
     w2 = p.dp_laminar * p.dp_laminar
     r1 = d1 * d1 + w2
     r2 = d2 * d2 + w2
-    f1 = jnp.sqrt(jnp.sqrt(r1))
-    f2 = jnp.sqrt(jnp.sqrt(r2))
-    s1 = d1 / f1
-    s2 = d2 / f2
-    ds1 = (0.5 * d1 * d1 + w2) / (r1 * f1)  # d s / d dp of s(dp) = dp (dp^2 + w^2)^(-1/4)
-    ds2 = (0.5 * d2 * d2 + w2) / (r2 * f2)
+    h1 = jax.lax.rsqrt(r1)  # r^(-1/2)
+    h2 = jax.lax.rsqrt(r2)
+    f1 = jnp.sqrt(h1)  # r^(-1/4)
+    f2 = jnp.sqrt(h2)
+    s1 = d1 * f1
+    s2 = d2 * f2
+    ds1 = (0.5 * d1 * d1 + w2) * f1 * (h1 * h1)
+    ds2 = (0.5 * d2 * d2 + w2) * f2 * (h2 * h2)
     q1 = p.kq1 * spool * s1
     q2 = p.kq2 * spool * s2
-    sgn = jnp.where(pos, 1.0, -1.0)
-    q1_p1 = -sgn * p.kq1 * spool * ds1
-    q2_p2 = sgn * p.kq2 * spool * ds2
-    q1_s = p.kq1 * s1
-    q2_s = p.kq2 * s2
 
-    V1 = p.Vh1 + p.A1 * x
-    V2 = p.Vh2 - p.A2 * x
-    b1 = p.beta_e / V1
-    b2 = p.beta_e / V2
+    inv_V1 = 1.0 / (p.Vh1 + p.A1 * x)
+    inv_V2 = 1.0 / (p.Vh2 - p.A2 * x)
     n1 = -p.A1 * v - p.Ctm * (p1 - p2) - p.Cem1 * (p1 - p.Pr) + q1
     n2 = p.A2 * v + p.Ctm * (p1 - p2) - p.Cem2 * (p2 - p.Pr) - q2
-    dp1 = b1 * n1
-    dp2 = b2 * n2
+    dp1 = p.beta_e * inv_V1 * n1
+    dp2 = p.beta_e * inv_V2 * n2
     live1 = ~((p1 <= 0.0) & (dp1 < 0.0))  # the cavitation floor zeroes the whole row
     live2 = ~((p2 <= 0.0) & (dp2 < 0.0))
-    dp1_x = -dp1 * p.A1 / V1
-    dp2_x = dp2 * p.A2 / V2
+    # the pressure rows, zero where the floor holds: B = d(dp)/dn, X = d(dp)/dx
+    B1 = jnp.where(live1, p.beta_e * inv_V1, 0.0)
+    B2 = jnp.where(live2, p.beta_e * inv_V2, 0.0)
+    X1 = jnp.where(live1, -dp1 * p.A1 * inv_V1, 0.0)
+    X2 = jnp.where(live2, dp2 * p.A2 * inv_V2, 0.0)
     dp1 = jnp.where(live1, dp1, 0.0)
     dp2 = jnp.where(live2, dp2, 0.0)
+    sgn = jnp.where(pos, 1.0, -1.0)
+    Q1 = B1 * (sgn * p.kq1 * spool * ds1)  # -d(dp1)/dp1 through the flow
+    Q2 = B2 * (sgn * p.kq2 * spool * ds2)  # -d(dp2)/dp2 through the flow
+    S1 = B1 * (p.kq1 * s1)  # d(dp1)/d(spool)
+    S2 = B2 * (p.kq2 * s2)  # -d(dp2)/d(spool)
 
     w = 2.0 * jnp.pi * p.valve_hz
     if order == 1:
@@ -141,28 +149,24 @@ def rhs_partials(c, u, p: PlantParams, config: PlantConfig):
     else:
         dxv, dxvd = jnp.zeros_like(xv), jnp.zeros_like(xvd)
     k = (v, acc, dp1, dp2, dxv, dxvd)
-    parts = (acc_x, acc_v, acc_p1, acc_p2, live1, live2, dp1_x, dp2_x, b1, b2, q1_p1,
-             q2_p2, q1_s, q2_s)
-    return k, parts
+    return k, (acc_x, acc_v, inv_m, X1, X2, B1, B2, Q1, Q2, S1, S2)
 
 
 def rhs_transpose(parts, ct, p: PlantParams, config: PlantConfig):
     """(ct_c, ct_u): the transposed Jacobian of the right-hand side (``parts`` from
     :func:`rhs_partials` at the stage state) times the cotangent ``ct`` of its value."""
-    (acc_x, acc_v, acc_p1, acc_p2, live1, live2, dp1_x, dp2_x, b1, b2, q1_p1,
-     q2_p2, q1_s, q2_s) = parts
+    acc_x, acc_v, inv_m, X1, X2, B1, B2, Q1, Q2, S1, S2 = parts
     order = config.valve_order
     w = 2.0 * jnp.pi * p.valve_hz
     wx, wv, wp1, wp2, wxv, wxvd = ct
-    wp1 = jnp.where(live1, wp1, 0.0)
-    wp2 = jnp.where(live2, wp2, 0.0)
-    e1 = b1 * wp1
-    e2 = b2 * wp2
-    ct_x = wv * acc_x + wp1 * dp1_x + wp2 * dp2_x
+    e1 = B1 * wp1
+    e2 = B2 * wp2
+    wm = wv * inv_m
+    ct_x = wv * acc_x + wp1 * X1 + wp2 * X2
     ct_v = wx + wv * acc_v - e1 * p.A1 + e2 * p.A2
-    ct_p1 = (wv * acc_p1 + e1 * (q1_p1 - p.Ctm - p.Cem1) + e2 * p.Ctm)
-    ct_p2 = (wv * acc_p2 + e1 * p.Ctm + e2 * (-p.Ctm - p.Cem2 - q2_p2))
-    ct_spool = e1 * q1_s - e2 * q2_s
+    ct_p1 = wm * p.A1 - wp1 * Q1 - e1 * (p.Ctm + p.Cem1) + e2 * p.Ctm
+    ct_p2 = -wm * p.A2 + e1 * p.Ctm - e2 * (p.Ctm + p.Cem2) - wp2 * Q2
+    ct_spool = wp1 * S1 - wp2 * S2
     if order == 1:
         ct_xv, ct_xvd, ct_u = ct_spool - w * wxv, jnp.zeros_like(wxvd), w * wxv
     elif order == 2:
@@ -222,3 +226,4 @@ def substep_vjp(c, u, dt, p: PlantParams, config: PlantConfig, ct):
         carry = back(carry, i)
     _, ct_c, ct_u = carry
     return ct_c, ct_u
+
