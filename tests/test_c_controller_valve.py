@@ -2,8 +2,8 @@
 closed loop, with the checks and tolerances of tests/test_c_controller.py.
 
 arc1v's law adds a spool observer, a model-based predictor-corrector of the measurements, an
-exact reference-rate step (whose filter matrices come from a matrix exponential of the gain
-wf, folded to constants at export) and du_d/dt, one jax.jvp of the whole ARC command: all of
+exact reference-rate step (whose filter matrices come from the closed-form zero-order hold
+of the gain wf, folded to constants at export) and du_d/dt, one jax.jvp of the whole ARC command: all of
 it generated from the jaxpr, nothing written by hand. Replay (the recorded raw readings of
 JAX closed-loop runs, noisy sensors, the 10 Hz valve, friction) within 1e-9 V with the state
 compared and re-synchronised every 250 samples; closed loop (the C drives the project's
