@@ -165,3 +165,29 @@ print('RESULT', rc, 'jax' in sys.modules, 'matplotlib' in sys.modules)
             assert line[2:] == ["False", "False"], (argv, "jax / matplotlib imported", line)
     rc, jax_imported = _jax_after(["export"], tmp_path)  # a missing argument
     assert rc == 2 and not jax_imported
+
+
+#: Modules the JAX-free paths stand on (export, the parsers, settings): each must import
+#: without JAX, so that a regression names the module that brought JAX back.
+JAX_FREE_MODULES = ("hydroarc_jax.params", "hydroarc_jax.io", "hydroarc_jax.export",
+                    "hydroarc_jax.reference", "hydroarc_jax.experiments",
+                    "hydroarc_jax.controllers", "hydroarc_jax.controllers.registry",
+                    "hydroarc_jax.controllers.scaling", "hydroarc_jax.compare",
+                    "hydroarc_jax.app.options", "hydroarc_jax.app.outputs",
+                    "hydroarc_jax.app.run_plan", "identification", "identification.logs",
+                    "tuning", "tuning.config", "tuning.limits", "tuning.objective",
+                    "tuning.sweep_spec", "tuning.gain_space")
+
+
+def test_settings_modules_import_without_jax():
+    out = _py(f"""
+import importlib, sys
+bad = []
+for name in {JAX_FREE_MODULES!r}:
+    importlib.import_module(name)
+    if 'jax' in sys.modules:
+        bad.append(name)
+        break
+print('BAD', bad)
+""")
+    assert out.strip().splitlines()[-1] == "BAD []", out
