@@ -337,6 +337,18 @@ def worker_gradient(a) -> dict:
         t = time.perf_counter()
         comp[k] = vg.lower(theta0, batch).compile()
         t_cg[k] = time.perf_counter() - t
+    # further compiles of each variant in rotated order (a fresh trace each time, so XLA
+    # compiles again): compile times follow the machine's load, so one of each says little
+    t_all = {k: [v] for k, v in t_cg.items()}
+    keys = list(variants)
+    for r in range(1, a.compile_repeats):
+        for k in keys[r % len(keys):] + keys[:r % len(keys)]:
+            ck, adj = variants[k]
+            ro.SUBSTEP_ADJOINT = adj
+            vg = jax.jit(jax.value_and_grad(lambda th, b, ck=ck: loss(th, b, checkpoint=ck)))
+            t = time.perf_counter()
+            vg.lower(theta0, batch).compile()
+            t_all[k].append(time.perf_counter() - t)
     ro.SUBSTEP_ADJOINT = "hand"
     _timed(fwd_c, theta0, batch)
     for c in comp.values():
@@ -355,6 +367,7 @@ def worker_gradient(a) -> dict:
             "tuned": list(names), "compile_forward_s": t_cf,
             "compile_gradient_s": t_cg["stored"], "compile_gradient_recompute_s": t_cg["recompute"],
             "compile_gradient_stored_autodiff_s": t_cg["stored_autodiff"],
+            "compile_gradient_all_s": t_all,
             "forward_s": tf, "gradient_s": tg["stored"], "gradient_recompute_s": tg["recompute"],
             "gradient_stored_autodiff_s": tg["stored_autodiff"],
             "ratio_best": min(tg["stored"]) / min(tf),
@@ -547,6 +560,14 @@ def _print_table(r: dict):
                   "stored/recompute per round " + " ".join(
                       f"{x:.3f}" for x in g["stored_over_recompute_per_round"])
                   + f"; max rel. gradient difference {g['gradient_max_rel_diff_vs_recompute']:.1e}")
+        if "gradient_stored_autodiff_s" in g:
+            print(f"  sub-step vjp by jax.vjp (before the hand adjoint): gradient "
+                  f"{min(g['gradient_stored_autodiff_s']):.2f} s "
+                  f"(x{g['ratio_stored_autodiff_best']:.2f}), compile "
+                  f"{g['compile_gradient_stored_autodiff_s']:.1f} s; hand/autodiff per round "
+                  + " ".join(f"{x:.3f}" for x in g["hand_over_autodiff_per_round"])
+                  + f"; max rel. gradient difference "
+                  f"{g['gradient_max_rel_diff_vs_stored_autodiff']:.1e}")
     if "memory" in r:
         m = r["memory"]
         print(f"gradient through sine {m['T'] / 1000:.0f} s, batch {m['batch']}: peak RSS "
@@ -596,6 +617,7 @@ def main(argv=None) -> int:
     ap.add_argument("--horizon", type=float, default=2.0, help=argparse.SUPPRESS)
     ap.add_argument("--sine-duration", type=float, default=16.0, help=argparse.SUPPRESS)
     ap.add_argument("--grad-batch", type=int, default=256, help=argparse.SUPPRESS)
+    ap.add_argument("--compile-repeats", type=int, default=1, help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
     a.batches = [int(b) for b in str(a.batches).split(",") if b]
 
