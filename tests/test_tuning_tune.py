@@ -121,6 +121,12 @@ def test_the_gate_judges_against_the_reference_gains(spec_file):
                        experiments=["fast-p2p"], acceptance=spec_file)
     assert runs["ref"].validation.loss_initial == by_hand.loss_initial
     assert runs["init"].validation.loss_initial != runs["ref"].validation.loss_initial
+    # the result carries the gains the gate judged against (the pipeline's comparison uses
+    # them instead of loading the file again)
+    np.testing.assert_array_equal(np.asarray(runs["ref"].reference_gains.gamma),
+                                  io.load_gains(ref, "arc1")[1].gamma)
+    assert float(runs["ref"].reference_gains.gamma_hold) == 1.0
+    assert float(runs["init"].reference_gains.gamma_hold) == 0.05  # the start
 
 
 # -- the command ---------------------------------------------------------------------------

@@ -97,6 +97,9 @@ class TuneResult:
     method: str = "adam"
     constraints: dict = field(default_factory=dict)  # {name: g} at the returned gains (training)
     wall_s: float = float("nan")
+    #: the gains the gate and the relative limits compared with (``initial_gains`` unless
+    #: ``ValidationConfig.reference_gains`` named others), resolved once by the run
+    reference_gains: object = None
 
     @property
     def validated(self) -> bool:
@@ -565,7 +568,7 @@ def run_tuning(controller: str = "arc1", params: PlantParams | str | Path | None
                       history=history, initial_loss=float(problem.initial_f),
                       final_loss=final_f, best_iteration=int(best_iter), validation=report,
                       provenance=provenance, settings=settings, method=opt.method,
-                      constraints=g_final, wall_s=wall)
+                      constraints=g_final, wall_s=wall, reference_gains=reference)
 
 
 _METHOD_TEXT = {

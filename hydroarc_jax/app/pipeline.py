@@ -205,7 +205,7 @@ def run_pipeline(logs: Sequence | str | Path | None = None, out_dir: str | Path 
     t0 = time.perf_counter()
     _say(log, "[4/4] comparing tuned and reference gains on held-out cases")
     params = io.load_params(params_file)
-    ref_gains = io.resolve_gains(validation.reference_gains, controller)[0]
+    ref_gains = res.reference_gains  # what the gate judged against, as the run resolved it
     rows, figures = [], []
     for exp, payload in report_cases:
         runs, row = {}, {"experiment": exp, "payload_kg": payload}
