@@ -190,8 +190,8 @@ def substep_vjp(c, u, dt, p: PlantParams, config: PlantConfig, ct):
 
     The four stages run forward in a rolled ``lax.scan`` that stores each stage's partial
     derivatives (the loop materialises them once; in straight-line code XLA's CPU fusion
-    recomputes every earlier stage's cheap chains inside each later consumer: 5.8k
-    elementwise operations per sub-step instead of 2.6k), then the four stage adjoints run
+    recomputes every earlier stage's cheap chains inside each later consumer: about twice
+    the elementwise operations per sub-step), then the four stage adjoints run
     backward as straight-line code (a second rolled loop there costs more in per-kernel
     overhead than it saves: tuner gradient at batch 256, 0.2 s, measured 0.124 s against
     0.136 s both rolled and 0.179 s both straight-line; ``jax.vjp``: 0.217 s)."""
