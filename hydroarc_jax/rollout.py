@@ -41,6 +41,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from jax.ad_checkpoint import checkpoint_name
+from jax.custom_derivatives import (CustomVJPPrimal, SymbolicZero,
+                                    custom_vjp_primal_tree_values)
 
 from . import plant, plant_adjoint, sensors
 from .numerics import safe_sqrt
@@ -201,10 +203,19 @@ def _substeps(c, u, truth, dt, config):
 
 
 def _substeps_fwd(c, u, truth, dt, config):
-    """Forward rule: the same sub-steps, keeping the state at the start of each one."""
+    """Forward rule: the same sub-steps, keeping the state at the start of each one.
+
+    The rule is defined with ``symbolic_zeros``: whether any truth-plant parameter is
+    differentiated is recorded in the residuals' structure (an empty tuple when none is),
+    so that the backward rule traces the parameters' vjp only when it is needed (the
+    tuner: never; tracing and lowering it cost 0.2-0.3 s of the tuner gradient's ~2 s of
+    lowering, the compiled program being the same: XLA removed it anyway)."""
+    leaves = jax.tree_util.tree_leaves(truth, is_leaf=lambda x: isinstance(x, CustomVJPPrimal))
+    perturbed = any(leaf.perturbed for leaf in leaves)
+    c, u, truth = (custom_vjp_primal_tree_values(a) for a in (c, u, truth))
     sub = lambda cc, _: (plant._rk4_components(cc, u, dt, truth, config), cc)
     c_new, inputs = jax.lax.scan(sub, c, None, length=config.n_substeps)
-    return c_new, (checkpoint_name(inputs, _SAVED), u, truth)
+    return c_new, (checkpoint_name(inputs, _SAVED), u, truth, ((),) if perturbed else ())
 
 
 #: How :func:`_substeps_bwd` gets the state and command cotangents of a sub-step:
@@ -222,28 +233,30 @@ def _substeps_bwd(dt, config, res, ct):
     The state and command cotangents come from the hand-written adjoint
     (:func:`hydroarc_jax.plant_adjoint.substep_vjp`: one compact set of formulas instead of
     XLA's transposed graph of the right-hand side); the parameters' from ``jax.vjp`` of the
-    sub-step with the state held, a separate computation that XLA removes when nothing
-    differentiates the truth plant (the tuner)."""
-    inputs, u, truth = res
+    sub-step with the state held, traced only when a parameter is differentiated (the
+    tuner differentiates none)."""
+    inputs, u, truth, perturbed = res
+    ct = tuple(jnp.zeros(z.shape, z.dtype) if isinstance(z, SymbolicZero) else z for z in ct)
     hand = SUBSTEP_ADJOINT == "hand" and config.valve_order in (0, 1, 2)
     step = lambda cc, uu, tr: plant._rk4_components(cc, uu, dt, tr, config)
+    zero_tr = jax.tree_util.tree_map(jnp.zeros_like, truth)
 
     def back(carry, c_k):
         ct_c, ct_u, ct_tr = carry
         if hand:
             d_c, d_u = plant_adjoint.substep_vjp(c_k, u, dt, truth, config, ct_c)
-            (d_tr,) = jax.vjp(lambda tr: step(c_k, u, tr), truth)[1](ct_c)
+            d_tr = (jax.vjp(lambda tr: step(c_k, u, tr), truth)[1](ct_c)[0] if perturbed
+                    else zero_tr)
         else:
             d_c, d_u, d_tr = jax.vjp(step, c_k, u, truth)[1](ct_c)
         return (d_c, ct_u + d_u, jax.tree_util.tree_map(jnp.add, ct_tr, d_tr)), None
 
-    zero_tr = jax.tree_util.tree_map(jnp.zeros_like, truth)
     (ct_c, ct_u, ct_tr), _ = jax.lax.scan(back, (tuple(ct), jnp.zeros_like(u), zero_tr),
                                           inputs, reverse=True)
     return ct_c, ct_u, ct_tr
 
 
-_substeps.defvjp(_substeps_fwd, _substeps_bwd)
+_substeps.defvjp(_substeps_fwd, _substeps_bwd, symbolic_zeros=True)
 
 
 def within_limits(state, params: PlantParams):
