@@ -186,8 +186,13 @@ def run_pipeline(logs: Sequence | str | Path | None = None, out_dir: str | Path 
     paths = write_outputs(res, out / "tune")
     gains_file = paths["gains"]
     timings["tune"] = time.perf_counter() - t0
+    # the objective alone can rise when the search trades it for the limits (an infeasible
+    # start): say which, with the largest training constraint g (> 0: a limit exceeded)
+    g_max = max(res.constraints.values(), default=0.0)
     _say(log, f"      -> {gains_file}: training objective {res.initial_loss:.4g} -> "
-              f"{res.final_loss:.4g}, validated: {res.validated} ({timings['tune']:.0f} s)")
+              f"{res.final_loss:.4g}, largest training constraint g {g_max:+.3f} "
+              f"({'feasible' if res.feasible else 'infeasible'}), validated: {res.validated} "
+              f"({timings['tune']:.0f} s)")
 
     # 3. export (validated gains only: the export refuses the rest, and so does the pipeline)
     exported = []
