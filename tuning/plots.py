@@ -83,11 +83,13 @@ def pareto_figure_png(result, picked=None) -> bytes:
     plt = _figure()
     fig, ax = plt.subplots(figsize=(7.0, 5.0))
     pts = result.points
-    for p in pts:
+    for i, p in enumerate(pts):
         ax.plot(p.chatter_ratio, p.error_mm, "o", ms=8,
                 mfc="C0" if p.validated else "none", mec="C0")
+        # alternate the label above / below its point: neighbouring limits often land close
         ax.annotate(f"{p.sweep} <= {p.limit:g}", (p.chatter_ratio, p.error_mm),
-                    textcoords="offset points", xytext=(6, 4), fontsize=8)
+                    textcoords="offset points", xytext=(6, 4 if i % 2 == 0 else -11),
+                    fontsize=8)
     front = sorted([p for p in pts if p.on_front], key=lambda p: p.chatter_ratio)
     if front:
         ax.plot([p.chatter_ratio for p in front], [p.error_mm for p in front], "-", color="C0",
