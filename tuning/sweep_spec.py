@@ -50,14 +50,21 @@ def _check_value(controller: str, name: str, v: float, what: str):
         raise io.InputError(f"{name} must be > 0 (gains are positive), got {v!r}", field=what)
 
 
+def _split_spec(text: str, controller: str, what: str, expected: str) -> tuple[str, str]:
+    """``NAME=REST`` -> (a valid gain name of ``controller``, REST); InputError naming
+    ``what`` and the ``expected`` form otherwise."""
+    name, sep, rest = text.partition("=")
+    name = name.strip()
+    if not sep:
+        raise io.InputError(f"expected {expected}", field=what)
+    _check_name(controller, name, what)
+    return name, rest
+
+
 def parse_grid_spec(text: str, controller: str) -> tuple[str, np.ndarray]:
     """Parse ``name=start:stop:count`` (``count`` values, linspace, both ends included)."""
     what = f"--grid {text}"
-    name, sep, rng = text.partition("=")
-    name = name.strip()
-    if not sep:
-        raise io.InputError("expected name=start:stop:count, e.g. kp=5:40:8", field=what)
-    _check_name(controller, name, what)
+    name, rng = _split_spec(text, controller, what, "name=start:stop:count, e.g. kp=5:40:8")
     parts = rng.split(":")
     if len(parts) != 3:
         raise io.InputError("expected name=start:stop:count, e.g. kp=5:40:8", field=what)
@@ -92,11 +99,7 @@ def validated_axis(controller: str, name: str, start: float, stop: float, count:
 def parse_fixed_spec(text: str, controller: str) -> tuple[str, float]:
     """Parse ``name=value``."""
     what = f"--fixed {text}"
-    name, sep, val = text.partition("=")
-    name = name.strip()
-    if not sep:
-        raise io.InputError("expected name=value, e.g. k3s=19", field=what)
-    _check_name(controller, name, what)
+    name, val = _split_spec(text, controller, what, "name=value, e.g. k3s=19")
     try:
         v = float(val)
     except ValueError:
