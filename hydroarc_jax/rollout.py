@@ -241,19 +241,27 @@ def _substeps_bwd(dt, config, res, ct):
     step = lambda cc, uu, tr: plant._rk4_components(cc, uu, dt, tr, config)
     zero_tr = jax.tree_util.tree_map(jnp.zeros_like, truth)
 
+    # the parameters' cotangents are accumulated only when a parameter is differentiated
+    # (the autodiff path always returns them); otherwise the loop carries none and the
+    # result is zero
+    with_tr = bool(perturbed) or not hand
+
     def back(carry, c_k):
-        ct_c, ct_u, ct_tr = carry
+        ct_c, ct_u = carry[:2]
         if hand:
             d_c, d_u = plant_adjoint.substep_vjp(c_k, u, dt, truth, config, ct_c)
-            d_tr = (jax.vjp(lambda tr: step(c_k, u, tr), truth)[1](ct_c)[0] if perturbed
-                    else zero_tr)
+            if with_tr:
+                d_tr = jax.vjp(lambda tr: step(c_k, u, tr), truth)[1](ct_c)[0]
         else:
             d_c, d_u, d_tr = jax.vjp(step, c_k, u, truth)[1](ct_c)
-        return (d_c, ct_u + d_u, jax.tree_util.tree_map(jnp.add, ct_tr, d_tr)), None
+        out = (d_c, ct_u + d_u)
+        if with_tr:
+            out += (jax.tree_util.tree_map(jnp.add, carry[2], d_tr),)
+        return out, None
 
-    (ct_c, ct_u, ct_tr), _ = jax.lax.scan(back, (tuple(ct), jnp.zeros_like(u), zero_tr),
-                                          inputs, reverse=True)
-    return ct_c, ct_u, ct_tr
+    init = (tuple(ct), jnp.zeros_like(u)) + ((zero_tr,) if with_tr else ())
+    final, _ = jax.lax.scan(back, init, inputs, reverse=True)
+    return final[0], final[1], final[2] if with_tr else zero_tr
 
 
 _substeps.defvjp(_substeps_fwd, _substeps_bwd, symbolic_zeros=True)
