@@ -250,3 +250,17 @@ def test_cli_bad_files_exit_2(tmp_path, capsys):
     assert main(TINY_CLI + ["--accept", str(bad_spec), "--out", str(out)]) == 2
     assert "du_rms_max_ratio" in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_feasible_verdict_fails_when_a_training_limit_is_exceeded():
+    # what `hydroarc tune` and the pipeline print as feasible / infeasible
+    from tuning.tune import TuneResult
+
+    def result(g):
+        return TuneResult(controller="arc1", gains=None, initial_gains=None, tuned={},
+                          initial={}, history=[], initial_loss=1.0, final_loss=1.0,
+                          best_iteration=0, validation=None, provenance={}, constraints=g)
+
+    assert result({"hold_u_std fast-p2p 0 kg": -0.2, "chatter sine": -0.01}).feasible
+    assert not result({"hold_u_std fast-p2p 0 kg": -0.2, "chatter sine": 0.03}).feasible
+    assert not result({"chatter sine": float("nan")}).feasible  # a NaN is never feasible
