@@ -2,7 +2,7 @@
 # installed from this checkout, not editable, so the wheel's bundled data is what runs).
 VENV ?= .venv
 PY := $(VENV)/bin/python
-SOURCES := pyproject.toml $(shell find hydroarc_jax identification tuning data -type f -not -path '*/__pycache__/*' 2>/dev/null)
+SOURCES := pyproject.toml $(shell find hydroarc hydroarc_jax identification tuning data -type f -not -path '*/__pycache__/*' 2>/dev/null)
 OUT ?= out
 
 .PHONY: demo test test-all bench clean

@@ -20,7 +20,7 @@ run() {  # tree, args...
   local d=$1; shift
   local t0 t1 rc
   t0=$(date +%s.%N)
-  (cd "$d" && PYTHONPATH="$d" "$PY" -c "import sys; from hydroarc_jax.app.cli import main; sys.exit(main(sys.argv[1:]))" "$@" >/dev/null 2>&1)
+  (cd "$d" && PYTHONPATH="$d" "$PY" -c "import sys; from hydroarc.cli import main; sys.exit(main(sys.argv[1:]))" "$@" >/dev/null 2>&1)
   rc=$?
   t1=$(date +%s.%N)
   printf "%.2f s (exit %d)" "$(echo "$t1 - $t0" | bc)" "$rc"

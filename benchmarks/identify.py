@@ -23,7 +23,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import hydroarc_jax  # noqa: E402,F401
 from hydroarc_jax import io  # noqa: E402
-from hydroarc_jax.app.synth_logs import default_truth, synth_logs  # noqa: E402
+from hydroarc.synth_logs import default_truth, synth_logs  # noqa: E402
 from identification import identify, load_logs  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results"

@@ -46,7 +46,7 @@ VARIANTS = ("gauss-newton", "segments", "logs")
 
 
 def _synth():
-    from hydroarc_jax.app import synth_logs as s
+    from hydroarc import synth_logs as s
 
     return s
 

@@ -446,7 +446,7 @@ def _spawn(kind: str, extra: list[str], timeout: float) -> dict:
 
 def _hydroarc(args: list[str], env: dict) -> float:
     t = time.perf_counter()
-    proc = subprocess.run([sys.executable, "-m", "hydroarc_jax.app.cli", *args], env=env,
+    proc = subprocess.run([sys.executable, "-m", "hydroarc.cli", *args], env=env,
                           cwd=ROOT, capture_output=True, text=True, timeout=1200)
     wall = time.perf_counter() - t
     if proc.returncode != 0:

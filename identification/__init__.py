@@ -12,7 +12,7 @@ Entry points::
     segs = segment_logs(res.logs, res.params)
     sim = predict(res.params, segs, Ts=res.logs[0].Ts)   # (segments, samples, [x, p1, p2])
 
-The synthetic test-log generator lives in the app layer (``hydroarc_jax.app.synth_logs``).
+The synthetic test-log generator lives in the app layer (``hydroarc.synth_logs``).
 See docs/identification.md for the log format and the method.
 
 The public names are imported on first use (module ``__getattr__``): the log loader

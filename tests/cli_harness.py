@@ -17,7 +17,7 @@ import io
 import os
 from pathlib import Path
 
-from hydroarc_jax.app.cli import main
+from hydroarc.cli import main
 
 
 def run_cli(argv) -> tuple[int, str, str]:

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from hydroarc_jax import io
-from hydroarc_jax.app.cli import main
+from hydroarc.cli import main
 from hydroarc_jax.compare import (CONTROLLERS, PAPER_CASES, check_controllers,
                                   comparison_markdown, run_comparison, summary_table)
 from hydroarc_jax.simulate import simulate

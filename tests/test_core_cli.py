@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from hydroarc_jax.app.cli import main
+from hydroarc.cli import main
 from hydroarc_jax.io import data_path
 
 SUMMARY_FIELDS = {
@@ -114,7 +114,7 @@ def test_diverged_run_is_reported_not_crashed(tmp_path, capsys):
 
 
 def test_every_subcommand_has_help(capsys):
-    from hydroarc_jax.app.cli import build_parser
+    from hydroarc.cli import build_parser
 
     sub = next(a for a in build_parser()._actions if a.dest == "command")
     assert {"simulate", "compare"} <= set(sub.choices)
@@ -151,8 +151,8 @@ def test_atomic_writes_get_ordinary_file_modes(tmp_path):
 
 def test_old_flag_spellings_still_work_with_a_warning(capsys):
     """One flag name per concept; the old spellings are accepted and say what to use."""
-    from hydroarc_jax.app.cli import build_parser
-    from hydroarc_jax.app.options import DEPRECATED_FLAGS
+    from hydroarc.cli import build_parser
+    from hydroarc.options import DEPRECATED_FLAGS
 
     parser = build_parser()
     args = parser.parse_args(["tune", "--out", "o", "--horizon", "0.7", "--allow-any-payload",

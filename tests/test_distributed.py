@@ -24,7 +24,7 @@ SWEEP_ARGS = ["sweep", "--controller", "arc1", "--grid", "kp=10:30:3", "--grid",
               "--duration", "0.3", "--chunk-size", "2", "--no-plots"]
 SCRIPT = textwrap.dedent("""
     import sys
-    from hydroarc_jax.app.cli import main
+    from hydroarc.cli import main
     sys.exit(main(sys.argv[1:]))
 """)
 

@@ -21,7 +21,7 @@ from hypothesis import given, settings, strategies as st
 
 import hydroarc_jax  # noqa: F401
 from hydroarc_jax import io
-from hydroarc_jax.app.cli import main
+from hydroarc.cli import main
 from hydroarc_jax.controllers import SC3, SC4
 from hydroarc_jax.controllers.arc import scaled_model
 from hydroarc_jax.params import ArcGains, PidGains

@@ -7,7 +7,7 @@ import json
 from types import SimpleNamespace
 
 from cli_harness import check_guarantees
-from hydroarc_jax.app import outputs
+from hydroarc import outputs
 from hydroarc_jax.io import data_path
 
 

@@ -17,15 +17,15 @@ from pathlib import Path
 
 import pytest
 
-import hydroarc_jax.app.pipeline as pipeline_mod
-import hydroarc_jax.app.synth_logs as synth_mod
+import hydroarc.pipeline as pipeline_mod
+import hydroarc.synth_logs as synth_mod
 import hydroarc_jax.compare as compare_mod
 import hydroarc_jax.export as export_mod
 import hydroarc_jax.simulate as simulate_mod
 import identification
 import tuning.tune as tune_mod
 from cli_harness import check_guarantees, run_cli, tree
-from hydroarc_jax.app import outputs
+from hydroarc import outputs
 from hydroarc_jax.io import InputError, data_path
 from tuning import sweep as sweep_mod
 
@@ -175,7 +175,7 @@ def test_symlinked_output_is_written_through(tmp_path):
 
 # -- locks ---------------------------------------------------------------------------------------
 
-HOLD = ("import sys, time; from hydroarc_jax.app.outputs import FolderLock; "
+HOLD = ("import sys, time; from hydroarc.outputs import FolderLock; "
         "FolderLock(sys.argv[1], 'hydroarc tune', name=sys.argv[2]).acquire(); "
         "print('held', flush=True); time.sleep(120)")
 

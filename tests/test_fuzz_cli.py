@@ -305,8 +305,8 @@ class Reached(Exception):
 
 @pytest.fixture
 def trapped(monkeypatch):
-    import hydroarc_jax.app.pipeline as pipeline_mod
-    import hydroarc_jax.app.synth_logs as synth_mod
+    import hydroarc.pipeline as pipeline_mod
+    import hydroarc.synth_logs as synth_mod
     import hydroarc_jax.c_controller as cc
     import hydroarc_jax.compare as compare_mod
     import hydroarc_jax.export as export_mod
@@ -330,7 +330,7 @@ def trapped(monkeypatch):
 
 
 def _flags():
-    from hydroarc_jax.app.cli import build_parser
+    from hydroarc.cli import build_parser
 
     sub = next(a for a in build_parser()._actions if a.dest == "command")
     out = {}

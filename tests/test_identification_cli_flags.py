@@ -7,8 +7,8 @@ import pytest
 
 import identification
 from cli_harness import check_guarantees, run_cli
-from hydroarc_jax.app.cli import build_parser
-from hydroarc_jax.app.identify_cmd import identify_config
+from hydroarc.cli import build_parser
+from hydroarc.identify_cmd import identify_config
 from hydroarc_jax.io import InputError
 from identification import IdentifyConfig
 

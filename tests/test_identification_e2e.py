@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from hydroarc_jax import io
-from hydroarc_jax.app.cli import main
-from hydroarc_jax.app.synth_logs import synth_logs
+from hydroarc.cli import main
+from hydroarc.synth_logs import synth_logs
 from identification import identify, load_logs
 
 LOGS = io.data_path("logs")

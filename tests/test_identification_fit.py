@@ -19,7 +19,7 @@ from identification.segments import make_segments, noise_std
 from identification.static_fit import (
     WindowData, _inertial_force, fit_flow, fit_friction, friction_model, valve_state,
 )
-from hydroarc_jax.app.synth_logs import plan_runs
+from hydroarc.synth_logs import plan_runs
 from identification.windows import SteadyWindow, find_windows, local_slope
 
 

@@ -5,7 +5,7 @@ identify` exits 2 on them with nothing written. Correct logs of the same motion 
 import numpy as np
 import pytest
 
-from hydroarc_jax.app.cli import main
+from hydroarc.cli import main
 from hydroarc_jax.io import InputError
 from identification.logs import LoadOptions, Log, load_log
 

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from hydroarc_jax import PlantParams
-from hydroarc_jax.app.cli import main
+from hydroarc.cli import main
 from hydroarc_jax.io import InputError
 from identification.logs import LoadOptions, load_log, load_logs, log_to_csv, parse_column_map
 

@@ -8,7 +8,7 @@ from scipy.optimize import fsolve
 
 from hydroarc_jax import io, plant
 from hydroarc_jax.geometry import kinematics
-from hydroarc_jax.app.synth_logs import default_truth
+from hydroarc.synth_logs import default_truth
 from identification import Log, identify
 
 pytestmark = pytest.mark.slow
@@ -86,7 +86,7 @@ def test_normal_operation_logs_identify_with_honest_intervals(tmp_path):
     absurd there (it is not used as a start), and the dynamic stage still identifies
     everything, with intervals that hold the truth. rollout.csv holds the true states, so the
     spec's sensor noise is added to them here."""
-    from hydroarc_jax.app.cli import main
+    from hydroarc.cli import main
     from identification import load_logs
 
     truth = default_truth()._replace(payload_kg=0.0)

@@ -3,8 +3,8 @@
 An AST walk over every module's imports (top-level and function-level alike, so a lazy
 import cannot hide an upward edge) checks:
 
-- the core (``hydroarc_jax`` outside ``hydroarc_jax.app``) imports neither ``identification``,
-  ``tuning`` nor ``hydroarc_jax.app``;
+- the core (``hydroarc_jax``) imports neither ``identification``, ``tuning`` nor the app
+  (``hydroarc``, the command and the pipeline);
 - ``identification`` never imports ``tuning`` (or the app), nor a controller, and ``tuning``
   never imports ``identification`` (or the app);
 - no two modules of one package import each other (no circle, lazy or not).
@@ -16,7 +16,7 @@ import ast
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = ("hydroarc_jax", "identification", "tuning")
+PACKAGES = ("hydroarc_jax", "identification", "tuning", "hydroarc")
 
 
 def _module_name(path: Path) -> str:
@@ -57,9 +57,8 @@ def _graph() -> dict[str, set[str]]:
 
 
 def _layer(module: str) -> str:
-    if module == "hydroarc_jax.app" or module.startswith("hydroarc_jax.app."):
-        return "app"
-    return module.split(".")[0]
+    top = module.split(".")[0]
+    return "app" if top == "hydroarc" else top
 
 
 def _under(name: str, prefix: str) -> bool:
@@ -118,9 +117,33 @@ def test_no_import_circle():
 
 def test_the_walk_sees_upward_imports(tmp_path):
     """The check itself can fail: a core module with a lazy upward import is caught."""
-    src = "def f():\n    from tuning.sweep import sweep_grid\n    from ..app import cli\n"
+    src = "def f():\n    from tuning.sweep import sweep_grid\n    from hydroarc import cli\n"
     path = tmp_path / "probe.py"
     path.write_text(src)
     imports = _imports(path, "hydroarc_jax.controllers.probe")
-    assert "tuning.sweep" in imports and "hydroarc_jax.app" in imports
-    assert _layer("tuning.sweep") == "tuning" and _layer("hydroarc_jax.app.cli") == "app"
+    assert "tuning.sweep" in imports and "hydroarc" in imports
+    assert _layer("tuning.sweep") == "tuning" and _layer("hydroarc.cli") == "app"
+
+
+def test_packages_form_no_circle():
+    """At package level, ``__init__`` modules included: no package imports one that imports
+    it (the app used to live inside the core and import the packages that import the core)."""
+    graph = _graph()
+    edges = {}
+    for module, imports in graph.items():
+        src = module.split(".")[0]
+        for imp in imports:
+            dst = imp.split(".")[0]
+            if dst in PACKAGES and dst != src:
+                edges.setdefault(src, set()).add(dst)
+    reach = {p: set(edges.get(p, ())) for p in PACKAGES}
+    changed = True
+    while changed:
+        changed = False
+        for p in PACKAGES:
+            more = set().union(*(reach[q] for q in reach[p])) - reach[p]
+            if more:
+                reach[p] |= more
+                changed = True
+    circles = sorted(p for p in PACKAGES if p in reach[p])
+    assert not circles, f"packages in an import circle: {circles} ({edges})"

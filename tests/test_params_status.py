@@ -153,7 +153,7 @@ class _TuningCalled(Exception):
 
 
 def _stub_pipeline(monkeypatch):
-    from hydroarc_jax.app import pipeline
+    from hydroarc import pipeline
 
     calls = []
 

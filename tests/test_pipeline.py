@@ -9,7 +9,7 @@ try:
 except ModuleNotFoundError:  # pragma: no cover - requires-python is 3.10
     tomllib = None
 
-from hydroarc_jax.app.cli import main
+from hydroarc.cli import main
 from hydroarc_jax.io import data_path
 
 

@@ -25,7 +25,7 @@ def _py(code: str, env_extra=None, timeout=240):
 def test_help_and_argument_errors_do_not_import_jax():
     out = _py("""
 import sys
-from hydroarc_jax.app.cli import main
+from hydroarc.cli import main
 for argv, code in ((['--help'], 0), (['--version'], 0), (['no-such-command'], 2), ([], 2)):
     try:
         rc = main(argv)
@@ -42,7 +42,7 @@ print('ok')
 
 
 def test_top_level_help_lists_every_command_with_its_modules_help():
-    from hydroarc_jax.app import cli
+    from hydroarc import cli
 
     sub = next(a for a in cli.build_parser()._actions if a.dest == "command")
     full = {a.dest: a.help for a in sub._choices_actions}
@@ -70,7 +70,7 @@ print('ok')
 def test_compile_cache_is_cli_only_and_can_be_turned_off(tmp_path):
     probe = """
 import os, sys
-from hydroarc_jax.app import cli
+from hydroarc import cli
 import hydroarc_jax.params  # the library: no cache
 import jax
 assert not jax.config.jax_compilation_cache_dir, jax.config.jax_compilation_cache_dir
@@ -85,7 +85,7 @@ print(jax.config.jax_compilation_cache_dir)
     # before JAX is imported, through JAX's own environment variables (nothing imported)
     env_probe = """
 import os, sys
-from hydroarc_jax.app import cli
+from hydroarc import cli
 cli.enable_compile_cache()
 assert 'jax' not in sys.modules
 import jax
@@ -96,13 +96,13 @@ print(jax.config.jax_compilation_cache_dir, jax.config.jax_persistent_cache_min_
 
 
 def cli_min():
-    from hydroarc_jax.app.cli import CACHE_MIN_COMPILE_TIME_S
+    from hydroarc.cli import CACHE_MIN_COMPILE_TIME_S
 
     return CACHE_MIN_COMPILE_TIME_S
 
 
 def test_no_compile_cache_flag_parses_before_and_after_the_command():
-    from hydroarc_jax.app.cli import build_parser
+    from hydroarc.cli import build_parser
 
     p = build_parser("simulate", lazy=True)
     out = ["--out", "o"]
@@ -115,7 +115,7 @@ def _jax_after(argv: list, tmp_path) -> tuple[int, bool]:
     """(exit code, whether JAX got imported) of ``main(argv)`` in a fresh interpreter."""
     out = _py(f"""
 import sys
-from hydroarc_jax.app.cli import main
+from hydroarc.cli import main
 try:
     rc = main({argv!r})
 except SystemExit as e:
@@ -153,7 +153,7 @@ def test_subcommand_help_and_argument_errors_without_jax(tmp_path):
         for argv, code in (([cmd, "--help"], 0), ([cmd, "--no-such-flag"], 2)):
             out = _py(f"""
 import sys
-from hydroarc_jax.app.cli import main
+from hydroarc.cli import main
 try:
     rc = main({argv!r})
 except SystemExit as e:
@@ -173,8 +173,8 @@ JAX_FREE_MODULES = ("hydroarc_jax.params", "hydroarc_jax.io", "hydroarc_jax.expo
                     "hydroarc_jax.reference", "hydroarc_jax.experiments",
                     "hydroarc_jax.controllers", "hydroarc_jax.controllers.registry",
                     "hydroarc_jax.controllers.scaling", "hydroarc_jax.compare",
-                    "hydroarc_jax.app.options", "hydroarc_jax.app.outputs",
-                    "hydroarc_jax.app.run_plan", "identification", "identification.logs",
+                    "hydroarc.options", "hydroarc.outputs",
+                    "hydroarc.run_plan", "identification", "identification.logs",
                     "tuning", "tuning.config", "tuning.limits", "tuning.objective",
                     "tuning.sweep_spec", "tuning.gain_space")
 

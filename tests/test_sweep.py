@@ -13,7 +13,7 @@ import pytest
 
 import hydroarc_jax  # noqa: F401  (float64)
 from hydroarc_jax import io, plant, sensors
-from hydroarc_jax.app.cli import main
+from hydroarc.cli import main
 from hydroarc_jax.controllers import make_controller
 from hydroarc_jax.experiments import get_experiment
 from hydroarc_jax.params import ArcGains, SensorParams

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from hydroarc_jax import io
-from hydroarc_jax.app.cli import main
+from hydroarc.cli import main
 from hydroarc_jax.params import ArcGains
 from tuning.acceptance import AcceptanceSpec
 from tuning.tune import CHECKPOINT_FILE, TuningError, optimise, tune
@@ -92,7 +92,7 @@ def test_unchanged_gains_never_validate(spec_file):
 
 
 def test_horizons_option_parses_into_the_scenarios():
-    from hydroarc_jax.app.tune_cmd import parse_horizons
+    from hydroarc.tune_cmd import parse_horizons
 
     assert parse_horizons("sine=full, slow-p2p=4") == {"sine": None, "slow-p2p": 4.0}
     assert parse_horizons("") == {}

@@ -1,5 +1,5 @@
 """``hydroarc synth-logs`` and ``hydroarc identify``: thin wrappers over
-:func:`hydroarc_jax.app.synth_logs.synth_logs` and :func:`identification.identify`."""
+:func:`hydroarc.synth_logs.synth_logs` and :func:`identification.identify`."""
 
 from __future__ import annotations
 

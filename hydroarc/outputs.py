@@ -11,7 +11,7 @@ Every problem is an :class:`InputError`: exit code 2, nothing written.
 :func:`claim` then takes the output folder for the run: it locks the folder (tune, pipeline,
 sweep, identify: a second run on the same folder exits 2 naming the holder's pid, host and start
 time; the lock of a dead process is taken over), and remembers what the folder held. When the
-command ends, :func:`finish` (called by :func:`hydroarc_jax.app.cli.main`) writes the folder's
+command ends, :func:`finish` (called by :func:`hydroarc.cli.main`) writes the folder's
 manifest, ``hydroarc-manifest.json``, listing the files this run wrote (size, sha256), and
 removes this command's stale files: files an earlier run of the same command listed in the
 manifest, or that match the command's own output names (``heatmap_*.png`` ...), which this run
@@ -518,7 +518,7 @@ def check_input_names(paths, flag: str) -> None:
 #: hydroarc tune's files (tuning.tune.write_outputs, the checkpoint, the Pareto front).
 TUNE_FILES = ("gains.json", "history.csv", "validation.json", "tuning.png", "checkpoint.json")
 TUNE_PATTERNS = ("tuning.png", "pareto.*", "points/*/gains.json", "points/*/validation.json")
-#: hydroarc pipeline's files (hydroarc_jax.app.pipeline: one sub-folder per stage).
+#: hydroarc pipeline's files (hydroarc.pipeline: one sub-folder per stage).
 PIPELINE_FILES = ("report.md", "identify/params.json", "tune/gains.json")
 PIPELINE_PATTERNS = ("compare_*.png", "identify/fit_*.png", "identify/validation_*.png",
                      "export/gains.*", "tune/tuning.png")

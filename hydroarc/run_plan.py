@@ -2,7 +2,7 @@
 (:func:`plan_runs`, the bundled speeds) and on which truth plant (:func:`default_truth`).
 
 No JAX import: ``hydroarc synth-logs --help`` shows the speeds without starting JAX. The
-simulation of the runs is :mod:`hydroarc_jax.app.synth_logs`.
+simulation of the runs is :mod:`hydroarc.synth_logs`.
 """
 
 from __future__ import annotations
