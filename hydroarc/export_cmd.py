@@ -49,7 +49,9 @@ def register(sub):
     p.add_argument("--params", metavar="FILE",
                    help="plant parameter JSON (overrides the one named in the gains file)")
     p.add_argument("--ts", type=float, default=None, metavar="SECONDS",
-                   help="control period Ts (default: the gains file's Ts_s, else 0.001)")
+                   help="control period Ts (default: the period the gains were tuned and "
+                   "validated at, else 0.001); another period than the validated one is "
+                   "refused unless --force, which marks the export not validated")
     p.add_argument("--force", action="store_true",
                    help="export gains that are not validated (the export records it)")
     p.set_defaults(func=cmd_export)
@@ -83,10 +85,9 @@ def _preflight(args) -> None:
     if args.ts is not None:
         args.ts = io.check_control_period(args.ts, field="--ts")
     else:
-        ts = next((v for v in (doc.get("Ts_s"), prov.get("Ts_s"), prov.get("Ts"))
-                   if v is not None), None)
+        ts, where = ex.judged_period(doc)
         if ts is not None:
-            args.ts = io.check_control_period(ts, args.gains, "Ts_s")
+            args.ts = io.check_control_period(ts, args.gains, where)
     inputs = [args.gains, args.params]
     ref = prov.get("params_file")
     if isinstance(ref, str) and ref and "\x00" not in ref:

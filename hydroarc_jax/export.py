@@ -210,6 +210,30 @@ class ExportInputs(NamedTuple):
     source: dict
 
 
+#: Where a gains file records the period it was tuned and judged at, first found wins:
+#: the tuner's scenario settings (``hydroarc tune``), then the fields earlier files used.
+_PERIOD_FIELDS = (("provenance", "scenarios", "Ts"), ("Ts_s",), ("provenance", "Ts_s"),
+                  ("provenance", "Ts"))
+
+
+def judged_period(doc: dict):
+    """``(Ts, dotted field)`` of the control period a gains document was validated at, or
+    ``(None, None)`` when it records none (the bundled paper gains)."""
+    for path in _PERIOD_FIELDS:
+        node = doc
+        for k in path:
+            node = node.get(k) if isinstance(node, dict) else None
+        if node is not None:
+            return node, ".".join(path)
+    return None, None
+
+
+def _check_period(Ts, path, fieldname):
+    if isinstance(Ts, bool) or not isinstance(Ts, (int, float)) or not (
+            math.isfinite(Ts) and Ts > 0):
+        raise io.InputError(f"Ts must be a number of seconds > 0, got {Ts!r}", path, fieldname)
+
+
 def load_for_export(gains_path, params_path=None, Ts: float | None = None,
                     force: bool = False) -> ExportInputs:
     """Read a gains file (and its plant) and check it for export.
@@ -217,9 +241,11 @@ def load_for_export(gains_path, params_path=None, Ts: float | None = None,
     The plant constants come from ``params_path`` if given, else from the file named by the
     gains file's ``provenance.params_file`` (checked against ``provenance.params_sha256``
     when recorded; "bundled ..." means the bundled defaults), else from the bundled
-    defaults. ``Ts`` defaults to the file's ``Ts_s`` (top level or in provenance) or
-    provenance ``Ts``, else 1 ms. Raises :class:`InputError` for bad
-    input and for gains that are not validated unless ``force``.
+    defaults. ``Ts`` defaults to the period the gains were judged at
+    (:func:`judged_period`), else 1 ms; another ``Ts`` than the judged one is refused unless
+    ``force``, and a forced one is marked not validated (the gate checked the closed loop at
+    its period only). Raises :class:`InputError` for bad input and for gains that are not
+    validated unless ``force``.
     """
     gains_path = Path(gains_path)
     controller, gains, doc = io.load_gains(gains_path, _peek_controller(gains_path))
@@ -242,16 +268,28 @@ def load_for_export(gains_path, params_path=None, Ts: float | None = None,
                                 f"to export them anyway", gains_path,
                                 "validation.acceptance.passed")
     prov = doc.get("provenance") or {}
+    judged, judged_field = judged_period(doc)
+    if judged is not None:
+        _check_period(judged, gains_path, judged_field)
     if Ts is None:
-        p = prov if isinstance(prov, dict) else {}
-        Ts = next((v for v in (doc.get("Ts_s"), p.get("Ts_s"), p.get("Ts")) if v is not None),
-                  DEFAULT_TS)
-    if isinstance(Ts, bool) or not isinstance(Ts, (int, float)) or not (
-            math.isfinite(Ts) and Ts > 0):
-        raise io.InputError(f"Ts must be a number of seconds > 0, got {Ts!r}", gains_path, "Ts_s")
+        Ts = judged if judged is not None else DEFAULT_TS
+    _check_period(Ts, gains_path, "Ts_s")
+    ts_forced = False
+    if judged is not None and float(Ts) != float(judged):
+        if not force:
+            raise io.InputError(f"refusing to export for Ts = {float(Ts)!r} s: these gains were "
+                                f"tuned and judged at Ts = {float(judged)!r} s, and a period "
+                                f"nobody checked is not validated. Export at the judged period "
+                                f"(leave --ts out), re-tune at the new one, or pass --force "
+                                f"(the export is then marked not validated)", gains_path,
+                                judged_field)
+        validated, ts_forced = False, True
     params, params_src, params_sha = _plant_source(doc, gains_path, params_path)
     source = {"gains_file": str(gains_path), "gains_sha256": _sha256(gains_path),
-              "params_source": params_src, "params_sha256": params_sha}
+              "params_source": params_src, "params_sha256": params_sha,
+              "Ts_judged": None if judged is None else float(judged)}
+    if ts_forced:
+        source["Ts_forced"] = True
     return ExportInputs(controller, gains, params, float(Ts), validated, force,
                         prov if isinstance(prov, dict) else {"value": prov},
                         doc.get("validation"), source)

@@ -405,3 +405,55 @@ def test_cli_c_controller_writes_the_folder_and_refuses_unvalidated(tmp_path, ca
     assert "hydroarc_step" in header and "hydroarc_state_size" in header
     assert hashlib.sha256(Path(paper).read_bytes()).hexdigest() in (
         out / "hydroarc_controller.c").read_text() + header
+
+
+@pytest.mark.parametrize("fmt", ["json", "c-header"])
+def test_another_period_than_the_judged_one_is_refused_unless_forced(tmp_path, capsys, fmt):
+    """Ts is part of what the gate validated: gains judged at 2 ms export at 2 ms by
+    default; --ts 0.001 is refused (exit 2, nothing written) and with --force the export is
+    marked not validated and forced."""
+    g = tmp_path / "tuned.json"
+    io.save_gains(g, "arc1", ArcGains(), validated=True,
+                  provenance={"params_file": "bundled default (data/plant_params.json)",
+                              "scenarios": {"Ts": 2e-3}})
+    out = tmp_path / ("x.json" if fmt == "json" else "x.h")
+    assert main(["export", str(g), "--format", fmt, "--out", str(out)]) == 0
+    text = out.read_text()
+    if fmt == "json":
+        doc = json.loads(text)
+        assert doc["Ts"] == 2e-3 and doc["validated"] is True and doc["forced"] is False
+    else:
+        assert "#define HYDROARC_TS 0.002" in text and "#define HYDROARC_VALIDATED 1" in text
+    out.unlink()
+    assert main(["export", str(g), "--format", fmt, "--out", str(out), "--ts", "0.001"]) == 2
+    err = capsys.readouterr().err
+    assert "provenance.scenarios.Ts" in err and "0.002" in err and not out.exists()
+    assert main(["export", str(g), "--format", fmt, "--out", str(out), "--ts", "0.001",
+                 "--force"]) == 0
+    text = out.read_text()
+    if fmt == "json":
+        doc = json.loads(text)
+        assert doc["Ts"] == 1e-3 and doc["validated"] is False and doc["forced"] is True
+        assert doc["provenance"]["Ts_judged"] == 2e-3 and doc["provenance"]["Ts_forced"]
+    else:
+        assert "#define HYDROARC_TS 0.001" in text and "#define HYDROARC_VALIDATED 0" in text
+        assert "#define HYDROARC_FORCED 1" in text
+    # the same period, given explicitly, is the validated one
+    assert main(["export", str(g), "--format", fmt, "--out", str(out), "--ts", "0.002"]) == 0
+    assert ("#define HYDROARC_VALIDATED 1" in out.read_text() if fmt == "c-header"
+            else json.loads(out.read_text())["validated"] is True)
+
+
+def test_c_controller_at_another_period_is_refused_unless_forced(tmp_path, capsys):
+    g = tmp_path / "tuned.json"
+    io.save_gains(g, "arc1", ArcGains(), validated=True,
+                  provenance={"params_file": "bundled default (data/plant_params.json)",
+                              "scenarios": {"Ts": 1e-3}})
+    out = tmp_path / "ctrl"
+    assert main(["export", str(g), "--format", "c-controller", "--out", str(out), "--ts",
+                 "0.004"]) == 2
+    assert not out.exists()
+    assert main(["export", str(g), "--format", "c-controller", "--out", str(out), "--ts",
+                 "0.004", "--force"]) == 0
+    c = (out / "hydroarc_controller.c").read_text()
+    assert "validated: false" in c and "Ts_forced: true" in c
