@@ -13,9 +13,11 @@ $(VENV)/.installed: $(SOURCES)
 	$(PY) -m pip install --quiet ".[test]"
 	touch $@
 
-## demo: the main job on the bundled defaults (see README): identify, tune (CMA-ES with the
+## demo: commissioning from cold on the bundled logs (see docs/commissioning.md): identify,
+## tune from the paper's gains (what an un-commissioned machine runs; CMA-ES with the
 ## standstill and valve-activity limits as constraints, one CPU device per core), the
-## acceptance gate (data/acceptance.json) on held-out scenarios, export of passing gains only
+## acceptance gate (data/acceptance.json) on held-out scenarios against the paper's gains,
+## export of passing gains only; OUT/pipeline/pipeline.toml holds the settings it used
 demo: $(VENV)/.installed
 	$(VENV)/bin/hydroarc pipeline --out $(OUT)/pipeline
 

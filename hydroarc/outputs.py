@@ -519,9 +519,10 @@ def check_input_names(paths, flag: str) -> None:
 TUNE_FILES = ("gains.json", "history.csv", "validation.json", "tuning.png", "checkpoint.json")
 TUNE_PATTERNS = ("tuning.png", "pareto.*", "points/*/gains.json", "points/*/validation.json")
 #: hydroarc pipeline's files (hydroarc.pipeline: one sub-folder per stage).
-PIPELINE_FILES = ("report.md", "identify/params.json", "tune/gains.json")
+PIPELINE_FILES = ("report.md", "identify/params.json", "tune/gains.json", "pipeline.toml")
 PIPELINE_PATTERNS = ("compare_*.png", "identify/fit_*.png", "identify/validation_*.png",
-                     "export/gains.*", "tune/tuning.png")
+                     "export/gains.*", "tune/tuning.png", "export/c_controller/*",
+                     "inputs/*.json")
 
 
 def claim_tune(out, args) -> Claim:

@@ -1,20 +1,28 @@
 """The whole job in one call: logs -> identify -> tune -> validate -> export -> compare -> report.
 
-:func:`run_pipeline` is what ``hydroarc pipeline`` (and ``make demo``) runs on the bundled
-synthetic logs; every stage is the same documented function a notebook user would call
-(:func:`identification.identify`, :func:`tuning.tune.run_tuning`, :func:`hydroarc_jax.export.export_gains`,
+:func:`run_pipeline` is what ``hydroarc pipeline`` (and ``make demo``) runs; every stage is
+the same documented function a notebook user would call (:func:`identification.identify`,
+:func:`tuning.tune.run_tuning`, :func:`hydroarc_jax.export.export_gains`,
 :func:`hydroarc_jax.simulate.simulate`), and every stage writes into its own sub-folder:
 
+    OUT/pipeline.toml                                 the settings the run used (--config)
     OUT/identify/params.json, report.md, figures     the identified plant
     OUT/tune/gains.json, history.csv, tuning.png,    tuned gains (validated or not)
              validation.json, checkpoint.json
-    OUT/export/gains.{json,toml,h,csv}                only for validated gains
-    OUT/report.md, OUT/compare_*.png                  the summary, tuned against the paper's gains
+    OUT/export/gains.{json,toml,h,csv}, c_controller/ only for validated gains
+    OUT/report.md, OUT/compare_*.png                  the summary, tuned against the reference
+
+Commissioning starts from the gains the machine runs (``init_gains``; default: the
+controller's bundled gains, the paper's for ARC1, what an un-commissioned machine runs) and
+is judged against the gains the machine runs today (``reference_gains``; default: the
+start). Other starting points (``candidates``, for example the bundled tuned gains
+``data/gains_arc1_tuned.json``) are tried only when named.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -22,55 +30,20 @@ from typing import Callable, Sequence
 
 from hydroarc_jax import io
 from hydroarc_jax.export import export_gains
-from tuning.config import CheckpointConfig, OptimiserConfig, ScenarioConfig, ValidationConfig
+
+from .pipeline_config import CONFIG_FILE, PipelineConfig
 
 # The stages (identification, tuning, simulation: JAX; the figures: matplotlib) are imported
 # by run_pipeline, not here: `hydroarc pipeline --help` reads this module's defaults.
 
-#: The demo's tuning (``make demo``): CMA-ES on the default training batch (fast-p2p and
-#: slow-p2p, 4 s each: every move and its standstill; the sine at its full 16 s, because
-#: the adaptation's slow drift on a long sine shows only after its first period; at
-#: 0/15/30/45 kg, the valve at -30/0/+30 %, one seed), the ARC gains, adaptation rates,
-#: the standstill schedule and the z3 weight of the adaptation function (w3) tuned. A local
-#: re-tuning (sigma0 0.05 in log space: steps of ~5 %) from the bundled tuned gains
-#: (DEMO_START_FILES): from the paper's gains, the same search on the identified plant
-#: (sigma0 0.3, 40-60 generations; a population of 16, stricter limits, a second seed or
-#: 7.5 kg in the batch) ended 2-4 held-out criteria short in each of 7 runs (README).
-DEMO_SCENARIOS = ScenarioConfig(horizons_by_experiment={"sine": None})
-DEMO_OPTIMISER = OptimiserConfig(
-    method="cma", iterations=30, sigma0=0.05,
-    tuned=("kp", "k2s", "k3s", "gamma1", "gamma2", "gamma_hold", "v_adapt", "w3"))
-
-#: Where the demo's search starts: ARC1 from the bundled tuned gains (data/gains_arc1_tuned.json:
-#: the same search on the bundled default plant, from the paper's gains with the adaptation's
-#: standstill schedule on; validated there against the paper's gains; see its provenance),
-#: re-tuned here on the identified plant. Other ARC controllers start from their bundled gains
-#: with the schedule switched on (``gamma_hold``, see controllers/arc.py: adaptation_schedule).
-DEMO_START_FILES = {"arc1": "gains_arc1_tuned.json"}
-DEMO_GAMMA_HOLD = 0.05
-
-
-def demo_start_gains(controller: str):
-    """(start gains, reference gains file) of the pipeline's tuning for ``controller``.
-
-    The reference - what the acceptance gate's relative criteria and the search's relative
-    limits compare with - is the bundled gains file of the controller as it is (the paper's
-    gains: what the machine runs before commissioning), never the start.
-    """
-    from hydroarc_jax.controllers.registry import controller_spec
-
-    ref = io.data_path(controller_spec(controller).default_gains_file)
-    if controller in DEMO_START_FILES:  # a path: the provenance names the file
-        return io.data_path(DEMO_START_FILES[controller]), ref
-    gains = io.load_gains(ref, controller)[1]
-    if "gamma_hold" in controller_spec(controller).default_tuned:
-        return gains._replace(gamma_hold=DEMO_GAMMA_HOLD), ref
-    return gains, ref
-
+#: The pipeline's defaults (``make demo``, ``hydroarc pipeline``): see :class:`PipelineConfig`
+#: and docs/commissioning.md for why these.
+DEFAULTS = PipelineConfig()
 
 #: Held-out comparison cases of the final report: (experiment, payload kg).
 REPORT_CASES = (("fast-p2p", 0.0), ("fast-p2p", 37.5), ("sine", 22.5), ("slow-p2p", 45.0))
-EXPORT_FORMATS = {"json": "gains.json", "toml": "gains.toml", "c-header": "gains.h", "csv": "gains.csv"}
+EXPORT_FORMATS = {"json": "gains.json", "toml": "gains.toml", "c-header": "gains.h",
+                  "csv": "gains.csv", "c-controller": "c_controller"}
 
 
 @dataclass
@@ -85,9 +58,11 @@ class PipelineResult:
     report: Path | None = None
     #: why the pipeline stopped before tuning (a failed identification), else None
     stopped: str | None = None
+    #: the settings the run used (also written to OUT/pipeline.toml)
+    config: PipelineConfig | None = None
 
 
-def _horizons(scen: ScenarioConfig) -> str:
+def _horizons(scen) -> str:
     """'fast-p2p 4 s, sine full length, ...' for the progress line."""
     def one(e):
         h = scen.horizon_for(e)
@@ -100,54 +75,234 @@ def _say(log: Callable | None, text: str):
         log(text)
 
 
-def run_pipeline(logs: Sequence | str | Path | None = None, out_dir: str | Path = "out/pipeline",
-                 controller: str = "arc1", iterations: int | None = None,
+def default_init(controller: str) -> str:
+    """The default start of ``controller``: its bundled gains file (ARC1: the paper's gains)."""
+    from hydroarc_jax.controllers.registry import controller_spec
+
+    return str(io.data_path(controller_spec(controller).default_gains_file))
+
+
+def _gains_arg(value, controller: str, out: Path, name: str):
+    """A gains argument as a path for the config: a path as is (absolute), a pytree saved
+    into ``OUT/inputs/NAME.json`` first (so the written config can repeat the run)."""
+    if value is None or isinstance(value, (str, Path)):
+        return None if value is None else str(Path(value).resolve())
+    target = out / "inputs" / f"{name}.json"
+    io.save_gains(target, controller, value, provenance={"source": f"in-memory {name}"})
+    return str(target.resolve())
+
+
+def resolve_config(config: PipelineConfig | str | Path | None = None, **overrides):
+    """The settings of a run: ``config`` (a :class:`PipelineConfig`, a TOML file, or None for
+    the defaults) with every ``overrides`` value that is not None put over it."""
+    if isinstance(config, (str, Path)):
+        config = PipelineConfig.load(config)
+    cfg = config or PipelineConfig()
+    kw = {k: v for k, v in overrides.items() if v is not None}
+    for k in ("logs", "candidates", "tune", "experiments", "formats", "payloads_kg"):
+        if k in kw and isinstance(kw[k], (str, Path)):
+            kw[k] = (kw[k],)
+    return dataclasses.replace(cfg, **kw)
+
+
+def _key(name: str) -> str:
+    """A config key as errors name it: the key and its command-line flag."""
+    return f"{name} (--{name.replace('_', '-')})"
+
+
+def check_config(cfg: PipelineConfig) -> None:
+    """Every input a config names, read and checked before anything is computed or written
+    (:class:`InputError` naming the file and field, or the config key and its flag)."""
+    from tuning.acceptance import AcceptanceSpec
+    from tuning.config import METHODS
+    from tuning.gain_space import tunable_names
+
+    from hydroarc_jax.controllers.registry import CONTROLLER_NAMES
+
+    from .tune_cmd import parse_horizons
+
+    if cfg.controller not in CONTROLLER_NAMES:
+        raise io.InputError(f"unknown controller {cfg.controller!r}; valid: "
+                            f"{', '.join(CONTROLLER_NAMES)}", field=_key("controller"))
+    if cfg.method not in METHODS:
+        raise io.InputError(f"unknown method {cfg.method!r}; valid: {', '.join(METHODS)}",
+                            field=_key("method"))
+    bad = [f for f in cfg.formats if f not in EXPORT_FORMATS]
+    if bad:
+        raise io.InputError(f"unknown export format(s) {bad}; valid: {', '.join(EXPORT_FORMATS)}",
+                            field=_key("formats"))
+    for name in ("iterations", "seeds"):
+        if getattr(cfg, name) < 1:
+            raise io.InputError(f"must be >= 1, got {getattr(cfg, name)}", field=_key(name))
+    if cfg.popsize < 2:
+        raise io.InputError(f"must be >= 2, got {cfg.popsize}", field=_key("popsize"))
+    for name in ("sigma0", "horizon_s"):
+        v = getattr(cfg, name)
+        if not (math.isfinite(v) and v > 0):
+            raise io.InputError(f"must be a finite number > 0, got {v}", field=_key(name))
+    unknown = [n for n in cfg.tune if n not in tunable_names(cfg.controller)]
+    if unknown or not cfg.tune:
+        raise io.InputError(f"unknown or no gain(s) {unknown} for {cfg.controller}; valid: "
+                            f"{', '.join(tunable_names(cfg.controller))}", field=_key("tune"))
+    parse_horizons(cfg.horizons)
+    if cfg.payloads_kg:
+        io.check_payloads(cfg.payloads_kg, cfg.allow_payload_outside, field=_key("payloads_kg"))
+    for path in (cfg.init, cfg.reference, *cfg.candidates):
+        if path is not None:
+            io.load_gains(path, cfg.controller)  # InputError naming the file and field
+    AcceptanceSpec.load(cfg.accept)
+
+
+#: The standstill schedule's hold rate the schedule candidate starts from (the share of Gamma
+#: left while the reference stands still; controllers/arc.py: adaptation_schedule).
+SCHEDULE_GAMMA_HOLD = 0.05
+
+
+def start_candidates(cfg: PipelineConfig) -> list:
+    """The starting points the search chooses from besides ``cfg.init``: the files of
+    ``cfg.candidates``, and (``cfg.schedule_start``, when ``gamma_hold`` is tuned and the start
+    runs the paper's law, ``gamma_hold`` 1) the start with the adaptation's standstill schedule
+    on, ``gamma_hold`` :data:`SCHEDULE_GAMMA_HOLD`.
+
+    Why the schedule candidate: the paper's gains limit-cycle at standstill on this arm (theta2
+    banging between its projection bounds), so the start violates the standstill limits by a
+    factor of 2-3; the schedule is the known remedy (docs/tuning.md), and it lies 3 units of
+    log(gamma_hold) away, ten sigma0 steps, which a local search from the start spends most of
+    its generations walking. Both are judged on the training batch, the better (feasible
+    first) is where the search starts; the report names it."""
+    from hydroarc_jax.controllers.registry import get_gain
+
+    out = [(c, c) for c in cfg.candidates]
+    if cfg.schedule_start and "gamma_hold" in cfg.tune:
+        start = io.load_gains(cfg.init, cfg.controller)[1]
+        if float(get_gain(start, "gamma_hold")) >= 1.0:
+            out.append((start._replace(gamma_hold=SCHEDULE_GAMMA_HOLD),
+                        f"the start with the standstill schedule on (gamma_hold "
+                        f"{SCHEDULE_GAMMA_HOLD:g})"))
+    return out
+
+
+def tune_stage(cfg: PipelineConfig, params, out_dir=None, *, progress: bool = True,
+               devices=None):
+    """The pipeline's tuning and gate (:func:`tuning.tune.run_tuning`) with the settings of
+    ``cfg`` on the plant ``params`` (a params.json path or a ``PlantParams``); checkpoints
+    into ``out_dir`` (None: none). ``cfg`` must be resolved (``init`` and ``payloads_kg``
+    set, as :func:`run_pipeline` writes them). Returns the :class:`~tuning.tune.TuneResult`."""
+    from tuning.acceptance import AcceptanceSpec
+    from tuning.config import CheckpointConfig, OptimiserConfig, ScenarioConfig, ValidationConfig
+    from tuning.limits import Limits
+    from tuning.tune import run_tuning
+
+    from .tune_cmd import parse_horizons
+
+    spec = AcceptanceSpec.load(cfg.accept)
+    scenarios = ScenarioConfig(experiments=cfg.experiments,
+                               payloads_kg=cfg.payloads_kg or tuple(spec.scenarios.payloads_kg),
+                               seeds=cfg.seeds, horizon_s=cfg.horizon_s,
+                               horizons_by_experiment=parse_horizons(cfg.horizons))
+    optimiser = OptimiserConfig(method=cfg.method, iterations=cfg.iterations,
+                                popsize=cfg.popsize, sigma0=cfg.sigma0, seed=cfg.cma_seed,
+                                tuned=cfg.tune, limits=Limits.from_acceptance(spec))
+    validation = ValidationConfig(acceptance=spec, reference_gains=cfg.reference or cfg.init)
+    ck = CheckpointConfig(out_dir, resume=cfg.resume) if out_dir is not None \
+        else CheckpointConfig(None)
+    return run_tuning(cfg.controller, params, cfg.init, scenarios, optimiser, ck, validation,
+                      progress=progress, candidates=start_candidates(cfg), devices=devices)
+
+
+def run_pipeline(logs: Sequence | str | Path | None = None, out_dir: str | Path | None = None,
+                 controller: str | None = None, iterations: int | None = None,
                  horizon_s: float | None = None, payloads_kg: Sequence[float] | None = None,
                  seeds: int | None = None, experiments: Sequence[str] | None = None,
-                 formats: Sequence[str] = ("json", "toml", "c-header"), resume: bool = False,
+                 formats: Sequence[str] | None = None, resume: bool | None = None,
                  progress: bool = True, log: Callable | None = print,
                  report_cases=REPORT_CASES, *, method: str | None = None,
-                 scenarios: ScenarioConfig = DEMO_SCENARIOS,
-                 optimiser: OptimiserConfig = DEMO_OPTIMISER,
-                 validation: ValidationConfig = ValidationConfig(),
-                 force: bool = False) -> PipelineResult:
+                 force: bool | None = None, init_gains=None, reference_gains=None,
+                 candidates: Sequence | None = None, acceptance: str | Path | None = None,
+                 popsize: int | None = None, sigma0: float | None = None,
+                 cma_seed: int | None = None, tuned: Sequence[str] | None = None,
+                 horizons: str | None = None,
+                 config: PipelineConfig | str | Path | None = None) -> PipelineResult:
     """Run identification, tuning, validation (the acceptance gate), export and the final
-    comparison.
+    comparison. Every argument left None takes its value from ``config`` (a
+    :class:`~hydroarc.pipeline_config.PipelineConfig` or a TOML file, ``hydroarc pipeline
+    --config``), else the default (:data:`DEFAULTS`); the run writes the settings it used to
+    ``OUT/pipeline.toml``, which ``config=`` reads back to repeat the run.
 
     Args:
       logs: CSV logs or folders (None: the bundled synthetic set in ``data/logs``).
       out_dir: where every stage writes (see the module docstring).
-      scenarios, optimiser, validation: the tuning (:func:`tuning.tune.run_tuning`; defaults
-        :data:`DEMO_SCENARIOS`, :data:`DEMO_OPTIMISER`, the bundled acceptance spec).
-      iterations, horizon_s, payloads_kg, seeds, experiments, method: shortcuts that
-        override those fields when given.
-      formats: export formats (validated gains only).
+      controller: ``arc1``, ``arc1v``, ``arc2`` or ``pid``.
+      init_gains: where the search starts (a gains.json path or a gains pytree): the gains
+        the machine runs. Default: the controller's bundled gains (ARC1: the paper's).
+      reference_gains: what the acceptance gate's relative criteria and the search's
+        relative limits judge against (path or pytree). Default: the start.
+      candidates: other starting points (paths or pytrees), for example the bundled tuned
+        gains; evaluated with the start on the training batch, the search starts from the
+        best (feasible first). Default: none.
+      acceptance: an acceptance spec file (default: the bundled ``data/acceptance.json``);
+        the training limits are derived from it (:meth:`tuning.limits.Limits.from_acceptance`).
+      method, iterations, popsize, sigma0, cma_seed, tuned: the search
+        (:class:`tuning.config.OptimiserConfig`; ``tuned``: the gain names tuned).
+      experiments, payloads_kg, seeds, horizon_s, horizons: the training batch
+        (:class:`tuning.config.ScenarioConfig`; ``horizons`` as ``hydroarc tune
+        --horizons``, e.g. ``"sine=full"``).
+      formats: export formats (validated gains only): json, toml, c-header, csv,
+        c-controller (the generated C99 controller, a folder).
       resume: continue an interrupted tuning from its checkpoint in ``OUT/tune``.
       force: tune even when the identification verdict is ``failed`` (a warning then).
         Without it a failed identification stops the pipeline after the identify stage:
         ``OUT/identify`` and ``OUT/report.md`` say why, ``validated`` is False, ``stopped``
         holds the reason, ``gains_file`` is None (``hydroarc pipeline`` exits 1).
+      config: the settings file or object the arguments above override.
     Returns a :class:`PipelineResult`; the summary is ``OUT/report.md``.
     """
     from hydroarc_jax.plots import save_figure, tracking_figure
     from hydroarc_jax.simulate import simulate
     from identification import identify
-    from tuning.tune import run_tuning, write_outputs
+    from tuning.acceptance import AcceptanceSpec
+    from tuning.tune import summary_lines, write_outputs
 
-    scen_kw = {k: v for k, v in (("horizon_s", horizon_s), ("seeds", seeds),
-                                 ("payloads_kg", None if payloads_kg is None else tuple(payloads_kg)),
-                                 ("experiments", None if experiments is None else tuple(experiments)))
-               if v is not None}
-    scenarios = dataclasses.replace(scenarios, **scen_kw)
-    opt_kw = {k: v for k, v in (("iterations", iterations), ("method", method)) if v is not None}
-    optimiser = dataclasses.replace(optimiser, **opt_kw)
-    out = Path(out_dir)
-    logs = [io.data_dir() / "logs"] if logs is None else logs
+    cfg = resolve_config(config, logs=None if logs is None else tuple(
+        map(str, [logs] if isinstance(logs, (str, Path)) else logs)),
+        out=None if out_dir is None else str(out_dir), controller=controller,
+        iterations=iterations, horizon_s=horizon_s,
+        payloads_kg=None if payloads_kg is None else tuple(payloads_kg), seeds=seeds,
+        experiments=None if experiments is None else tuple(experiments),
+        formats=None if formats is None else tuple(formats), resume=resume, method=method,
+        force=force, accept=None if acceptance is None else str(acceptance),
+        popsize=popsize, sigma0=sigma0, cma_seed=cma_seed,
+        tune=None if tuned is None else tuple(tuned), horizons=horizons)
+    out = Path(cfg.out)
+    ctrl = cfg.controller
+    # in-memory gains are saved under OUT/inputs so that the written config names files
+    repl = {"init": _gains_arg(init_gains, ctrl, out, "init_gains") or cfg.init,
+            "reference": _gains_arg(reference_gains, ctrl, out, "reference_gains") or cfg.reference}
+    if candidates is not None:
+        repl["candidates"] = tuple(_gains_arg(c, ctrl, out, f"candidate_{i}")
+                                   for i, c in enumerate(candidates))
+    cfg = dataclasses.replace(cfg, **repl)
+    # the defaults made explicit: the written config names every file the run read
+    absolute = lambda p: str(Path(p).resolve())
+    cfg = dataclasses.replace(
+        cfg, init=absolute(cfg.init or default_init(ctrl)), out=absolute(cfg.out),
+        logs=tuple(map(absolute, cfg.logs or (io.data_dir() / "logs",))),
+        accept=None if cfg.accept is None else absolute(cfg.accept),
+        reference=None if cfg.reference is None else absolute(cfg.reference),
+        candidates=tuple(map(absolute, cfg.candidates)))
+    cfg = dataclasses.replace(cfg, reference=cfg.reference or cfg.init)
+    check_config(cfg)
+
+    spec = AcceptanceSpec.load(cfg.accept)
+    if not cfg.payloads_kg:  # the gate's grid, written out so the config says what ran
+        cfg = dataclasses.replace(cfg, payloads_kg=tuple(spec.scenarios.payloads_kg))
+    io.write_atomic(out / CONFIG_FILE, cfg.to_toml())
+    logs = [Path(p) for p in cfg.logs]
     timings = {}
 
     # 1. identification
     t0 = time.perf_counter()
-    _say(log, f"[1/4] identifying the plant from {', '.join(map(str, logs)) if isinstance(logs, (list, tuple)) else logs}")
+    _say(log, f"[1/4] identifying the plant from {', '.join(map(str, logs))}")
     ident = identify(logs)
     params_file = out / "identify" / "params.json"
     ident.write_report(out / "identify")
@@ -157,11 +312,11 @@ def run_pipeline(logs: Sequence | str | Path | None = None, out_dir: str | Path 
     # A failed identification is not tuned on (the same check as `hydroarc tune --params`):
     # stop here with the reasons, unless force.
     try:
-        for w in io.check_params_status(params_file, force=force):
+        for w in io.check_params_status(params_file, force=cfg.force):
             _say(log, f"      warning: {w}")
     except io.FailedParamsError as e:
         result = PipelineResult(out_dir=out, params_file=params_file, gains_file=None,
-                                validated=False, timings_s=timings, stopped=str(e))
+                                validated=False, timings_s=timings, stopped=str(e), config=cfg)
         result.report = out / "report.md"
         io.write_atomic(result.report, stopped_markdown(result, ident))
         _say(log, f"stopped before tuning: the identification verdict is 'failed' "
@@ -172,41 +327,41 @@ def run_pipeline(logs: Sequence | str | Path | None = None, out_dir: str | Path 
 
     # 2. tuning (+ the validation gate on held-out payloads and seeds)
     t0 = time.perf_counter()
-    unit = "Adam steps" if optimiser.method == "adam" else "CMA-ES generations"
-    _say(log, f"[2/4] tuning {controller} on the identified plant ({optimiser.method}): "
-              f"{optimiser.iterations} {unit} over payloads {list(scenarios.payloads_kg)} kg, "
-              f"experiments {_horizons(scenarios)}, then "
-              "the acceptance gate on held-out scenarios")
-    start, reference = demo_start_gains(controller)
-    if validation.reference_gains is None:
-        validation = dataclasses.replace(validation, reference_gains=reference)
-    res = run_tuning(controller, params_file, start, scenarios, optimiser,
-                     CheckpointConfig(out / "tune", resume=resume), validation,
-                     progress=progress)
+    _say(log, f"[2/4] tuning {ctrl} on the identified plant ({cfg.method}) from "
+              f"{cfg.init}: {cfg.iterations} "
+              f"{'Adam steps' if cfg.method == 'adam' else 'CMA-ES generations'} over "
+              f"payloads {list(cfg.payloads_kg)} kg, experiments {', '.join(cfg.experiments)} "
+              f"(horizon {cfg.horizon_s:g} s; {cfg.horizons or 'no others'}), then the "
+              f"acceptance gate on held-out scenarios against {cfg.reference}")
+    res = tune_stage(cfg, params_file, out / "tune", progress=progress)
     paths = write_outputs(res, out / "tune")
     gains_file = paths["gains"]
     timings["tune"] = time.perf_counter() - t0
-    # the objective alone can rise when the search trades it for the limits (an infeasible
-    # start): say which, with the largest training constraint g (> 0: a limit exceeded)
-    g_max = max(res.constraints.values(), default=0.0)
-    _say(log, f"      -> {gains_file}: training objective {res.initial_loss:.4g} -> "
-              f"{res.final_loss:.4g}, largest training constraint g {g_max:+.3f} "
-              f"({'feasible' if res.feasible else 'infeasible'}), validated: {res.validated} "
-              f"({timings['tune']:.0f} s)")
+    _say(log, f"      -> {gains_file} ({timings['tune']:.0f} s)")
+    for line in summary_lines(res):
+        _say(log, f"      {line}")
 
     # 3. export (validated gains only: the export refuses the rest, and so does the pipeline)
     exported = []
     if res.validated:
-        for fmt in formats:
+        for fmt in cfg.formats:
             target = out / "export" / EXPORT_FORMATS[fmt]
-            export_gains(gains_file, fmt, out=target, params_path=params_file)
+            if fmt == "c-controller":
+                from hydroarc_jax.c_controller import write_c_controller
+                from hydroarc_jax.export import load_for_export
+
+                inp = load_for_export(gains_file, params_file)
+                write_c_controller(target, inp.controller, inp.gains, inp.params, Ts=inp.Ts,
+                                   provenance={**inp.source, "validated": inp.validated})
+            else:
+                export_gains(gains_file, fmt, out=target, params_path=params_file)
             exported.append(target)
         _say(log, f"[3/4] exported {', '.join(str(p) for p in exported)}")
     else:
         _say(log, "[3/4] export skipped: the tuned gains did not pass the validation gate "
                   f"({'; '.join(res.validation.reasons) if res.validation else 'not validated'})")
 
-    # 4. tuned against the paper's gains, on the identified plant, held-out cases
+    # 4. tuned against the reference gains, on the identified plant, held-out cases
     t0 = time.perf_counter()
     _say(log, "[4/4] comparing tuned and reference gains on held-out cases")
     params = io.load_params(params_file)
@@ -214,20 +369,21 @@ def run_pipeline(logs: Sequence | str | Path | None = None, out_dir: str | Path 
     rows, figures = [], []
     for exp, payload in report_cases:
         runs, row = {}, {"experiment": exp, "payload_kg": payload}
-        # "initial": the gate's reference (the bundled gains the machine runs today)
+        # "initial": the gate's reference (the gains the machine runs today)
         for label, gains in (("initial", ref_gains), ("tuned", res.gains)):
-            r = simulate(controller, exp, payload, params=params, gains=gains, seed=1000)
-            runs[f"{controller} {label}"] = r.series
+            r = simulate(ctrl, exp, payload, params=params, gains=gains, seed=1000)
+            runs[f"{ctrl} {label}"] = r.series
             row[label] = r.summary
         rows.append(row)
         fig_path = out / f"compare_{exp}_{payload:g}kg.png"
-        save_figure(tracking_figure(runs, f"{exp}, {payload:g} kg: initial vs tuned {controller}"), fig_path)
+        save_figure(tracking_figure(runs, f"{exp}, {payload:g} kg: reference vs tuned {ctrl}"),
+                    fig_path)
         figures.append(fig_path)
     timings["compare"] = time.perf_counter() - t0
 
     result = PipelineResult(out_dir=out, params_file=params_file, gains_file=gains_file,
                             validated=bool(res.validated), exported=exported, comparison=rows,
-                            timings_s=timings)
+                            timings_s=timings, config=cfg)
     result.report = out / "report.md"
     truth = _synthetic_truth(logs)
     io.write_atomic(result.report, pipeline_markdown(result, ident, res, figures, truth))
@@ -285,23 +441,49 @@ def pipeline_markdown(result: PipelineResult, ident, tune_res, figures, truth=No
         lines.append(row)
     for w in getattr(ident, "warnings", []) or []:
         lines.append(f"\n> warning: {w}")
+    from tuning.tune import summary_lines
+
+    prov = tune_res.provenance
+    cfg = result.config
     lines += ["", "## 2. Tuning", "",
               f"Gains: `{rel(result.gains_file)}`; history `tune/history.csv`, figure "
-              "`tune/tuning.png`, validation `tune/validation.json`.", "",
-              f"Loss {tune_res.initial_loss:.5g} -> {tune_res.final_loss:.5g} "
-              f"(best at iteration {tune_res.best_iteration}).", "",
-              f"Start: {tune_res.provenance.get('initial_gains')}; reference (what the "
-              f"acceptance gate and the relative limits compare with): "
-              f"{tune_res.provenance.get('reference_gains')}.", "",
-              "| gain | start | tuned |", "|---|---|---|"]
+              "`tune/tuning.png`, validation `tune/validation.json`; the run's settings "
+              f"`{CONFIG_FILE}` (`hydroarc pipeline --config {CONFIG_FILE}` repeats it).", "",
+              f"- Start (the gains the machine runs): {prov.get('initial_gains')}",
+              f"- Reference (what the acceptance gate and the relative training limits judge "
+              f"against): {prov.get('reference_gains')}"]
+    if prov.get("candidates"):
+        lines.append(f"- Candidate starts: {', '.join(prov['candidates'])}; the search "
+                     f"started from {prov.get('search_start')}")
+    lines += [f"- Method: {tune_res.method} ({prov.get('description', '')}), best point at "
+              f"iteration {tune_res.best_iteration}", ""]
+    lines += ["Three different numbers, each on its line:", ""]
+    lines += [f"- {line}" for line in summary_lines(tune_res)]
+    ref = tune_res.reference_gains
+    from hydroarc_jax.controllers.registry import get_gain
+
+    def ref_value(k):
+        try:
+            return f"{float(get_gain(ref, k)):.5g}"
+        except (AttributeError, KeyError, TypeError, ValueError):
+            return "–"
+    lines += ["", "What the tuning changed, gain by gain (against the start and the reference):",
+              "", "| gain | start | reference | tuned | tuned / start | tuned / reference |",
+              "|---|---|---|---|---|---|"]
     for k in tune_res.tuned:
-        lines.append(f"| {k} | {tune_res.initial[k]:.5g} | {tune_res.tuned[k]:.5g} |")
+        st, tu, rv = tune_res.initial[k], tune_res.tuned[k], ref_value(k)
+        ratio_ref = f"{tu / float(rv):.3g}" if rv != "–" and float(rv) else "–"
+        lines.append(f"| {k} | {st:.5g} | {rv} | {tu:.5g} | {tu / st:.3g} | {ratio_ref} |")
+    g, g0 = tune_res.constraints, tune_res.initial_constraints
+    lines += ["", "<details><summary>Training limits: the margin g = statistic / limit - 1 of "
+              f"each (met when g <= 0): {sum(v <= 0 for v in g.values())} of {len(g)} met by "
+              "the tuned gains</summary>", "",
+              "| limit | start g | tuned g |", "|---|---|---|"]
+    for n, v in g.items():
+        lines.append(f"| {n} | {g0.get(n, float('nan')):+.3f} | {v:+.3f} |")
+    lines += ["", "The training limits sit inside the gate's: 90 % of its absolute limits, half "
+              "its relative tolerances.", "", "</details>", ""]
     v = tune_res.validation
-    lines += ["", f"Method: {tune_res.method}; training constraints "
-              f"{'met' if tune_res.feasible else 'not all met'} (largest g "
-              f"{max(tune_res.constraints.values(), default=0.0):+.3f}; the training limits "
-              "sit inside the gate's: 90 % of its absolute limits, half its relative "
-              "tolerances).", ""]
     lines += [f"**Validated: {result.validated}**", ""]
     if v is not None:
         acc = v.acceptance or {}

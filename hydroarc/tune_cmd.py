@@ -292,24 +292,21 @@ def run(args) -> int:
         return 1
     paths = write_outputs(result, out, plot=not args.no_plots)
     v = result.validation
-    print(f"tuned {controller} ({result.method}, {n_dev} device(s), {result.wall_s:.0f} s): "
-          f"training objective {result.initial_loss:.4g} -> {result.final_loss:.4g}, "
-          f"largest constraint g {max(result.constraints.values(), default=0.0):+.3f} "
-          f"({'feasible' if result.feasible else 'infeasible'})")
+    from tuning.tune import summary_lines
+
+    print(f"tuned {controller} ({result.method}, {n_dev} device(s), {result.wall_s:.0f} s)")
+    for line in summary_lines(result):
+        print(f"  {line}")
+    print("  gains: start -> tuned")
     for name, val_ in result.tuned.items():
-        print(f"  {name:8s} {result.initial[name]:.5g} -> {val_:.5g}")
+        print(f"    {name:8s} {result.initial[name]:.5g} -> {val_:.5g}")
     if v is not None:
-        acc = v.acceptance or {}
-        summ = acc.get("summary", {})
-        failed = sum(s["failed"] for s in summ.values())
-        checked = sum(s["checked"] for s in summ.values())
-        print(f"acceptance ({acc.get('source', 'gate')}): validated={v.validated} "
-              f"({checked - failed}/{checked} criteria pass); held-out objective "
-              f"{v.loss_initial:.4g} -> {v.loss_tuned:.4g}")
+        print(f"  acceptance gate ({(v.acceptance or {}).get('source', 'gate')}), held out, "
+              "reference -> tuned:")
         for e in v.tuned:
             t, i = v.tuned[e], v.initial[e]
             key = "mean_max_error_settled_m" if "mean_max_error_settled_m" in t else "mean_max_error_m"
-            print(f"  {e:9s} mean settled max error {i[key] * 1e3:.3f} -> {t[key] * 1e3:.3f} mm "
+            print(f"    {e:9s} mean settled max error {i[key] * 1e3:.3f} -> {t[key] * 1e3:.3f} mm "
                   f"({(t[key] / i[key] - 1) * 100:+.1f} %), chatter {i['mean_du_rms_V']:.3f} -> "
                   f"{t['mean_du_rms_V']:.3f} V")
         for r in v.reasons:

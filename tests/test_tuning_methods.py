@@ -409,3 +409,13 @@ def test_population_and_gradient_sharded_over_two_devices(tmp_path):
     r = np.load(out)
     for i in range(8):  # 0-3 one horizon, 4-7 two horizon groups
         np.testing.assert_allclose(r[f"two_{i}"], r[f"one_{i}"], rtol=1e-10, atol=1e-12)
+
+
+def test_the_progress_best_is_the_summary(tmp_path):
+    """The bar shows each generation's best (feasible first, the start counted); the run's
+    summary reports the same point: the last row's best equals the final objective."""
+    rows = []
+    r = run_tuning("arc1", None, None, TINY, _opt("cma", iterations=2), CheckpointConfig(None),
+                   ValidationConfig(enabled=False), progress=False, callback=rows.append)
+    assert rows[-1]["best_loss"] == r.final_loss
+    assert rows[-1]["best_violation"] == violation(list(r.constraints.values()))

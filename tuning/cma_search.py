@@ -69,6 +69,7 @@ class _Search:
     best_f: float = math.inf
     best_v: float | None = None
     best_gen: int = -1
+    best_g: np.ndarray | None = None
 
 
 def coordinate_stds(lo, hi) -> list:
@@ -103,17 +104,18 @@ class CMAResult:
     best_theta: list  # per search (K,)
     best_f: list
     best_v: list
-    best_generation: list
+    best_generation: list  # -1: the start (``start`` given) was never beaten
     history: list  # one row per generation and search
     generations: int
     evaluations: int
+    best_g: list = None  # per search: the constraint vector of its best point
 
 
 def cma_search(evaluate: Callable, theta0, lo, hi, *, generations: int, popsize: int = 12,
                sigma0: float = 0.3, seed: int = 1, scale_rows=None, checkpoint=None,
                checkpoint_every: int = 5, progress: bool = False, desc: str = "cma",
                callback: Callable | None = None, describe: Callable | None = None,
-               section: str = CMA_SECTION, stds=None) -> CMAResult:
+               section: str = CMA_SECTION, stds=None, start=None) -> CMAResult:
     """Run K = len(scale_rows) searches (1 when None) for ``generations`` generations.
 
     ``evaluate(thetas (R, d), scale_rows (R, m)) -> {'f': (R,), 'g': (R, m), 'diverged':
@@ -122,7 +124,9 @@ def cma_search(evaluate: Callable, theta0, lo, hi, *, generations: int, popsize:
     ``CMA_stds``; :func:`coordinate_stds` scales them by the box widths). ``checkpoint``: a :class:`tuning.tune.Checkpointer` (or None); its
     section ``section`` holds the replay record. ``callback(row)`` after each new (not
     replayed) generation, with the row of search 0 (the checkpoint of that generation
-    already written)."""
+    already written). ``start``: ``(f, g)`` of ``theta0`` when the caller has evaluated it
+    (every search then counts the start as its generation -1 point: its best, the progress
+    bar's ``best`` and the returned point are never worse than the start, feasible first)."""
     cma = _require_cma()
     describe = describe or (lambda th: {})
     theta0 = np.asarray(theta0, dtype=float)
@@ -130,6 +134,10 @@ def cma_search(evaluate: Callable, theta0, lo, hi, *, generations: int, popsize:
     K = 1 if scale_rows is None else int(np.asarray(scale_rows).shape[0])
     searches = [_new_search(cma, theta0, lo, hi, sigma0, popsize, seed + k, stds)
                 for k in range(K)]
+    if start is not None:
+        f0, g0 = float(start[0]), np.asarray(start[1], dtype=float)
+        for s in searches:
+            s.best_f, s.best_v, s.best_g = f0, violation(g0), g0
     records = []
     if checkpoint is not None and checkpoint.resuming:
         sec = checkpoint.section(section)
@@ -188,8 +196,8 @@ def cma_search(evaluate: Callable, theta0, lo, hi, *, generations: int, popsize:
                     s.table[X[k][i].tobytes()] = (float(F[k, i]), G[k, i])
                     v = violation(G[k, i])
                     if better(F[k, i], v, s.best_f, s.best_v):
-                        s.best_f, s.best_v, s.best_theta, s.best_gen = (
-                            float(F[k, i]), v, X[k][i].copy(), gen)
+                        s.best_f, s.best_v, s.best_theta, s.best_gen, s.best_g = (
+                            float(F[k, i]), v, X[k][i].copy(), gen, np.array(G[k, i]))
                 with _rng(s.rng), warnings.catch_warnings():
                     warnings.simplefilter("ignore")
                     s.es.tell(list(X[k]), [s.cfun(x) for x in X[k]])
@@ -222,7 +230,7 @@ def cma_search(evaluate: Callable, theta0, lo, hi, *, generations: int, popsize:
             bar.close()
     return CMAResult([s.best_theta for s in searches], [s.best_f for s in searches],
                      [s.best_v for s in searches], [s.best_gen for s in searches], history,
-                     generations, evaluations)
+                     generations, evaluations, [s.best_g for s in searches])
 
 
 __all__ = ["cma_search", "CMAResult", "CMA_SECTION"]

@@ -195,6 +195,10 @@ class TuningProblem:
     initial_f: float
     hold_s: dict
     block: int = 1  # forward evaluations are padded to a multiple of this many rows
+    #: the start's constraint values g (the start is judged like every evaluated point)
+    initial_g: np.ndarray = None
+    #: the training objective of the reference gains (the start's when no reference given)
+    reference_f: float = float("nan")
 
     @staticmethod
     def create(controller: str, params: PlantParams, space: GainSpace,
@@ -233,15 +237,20 @@ class TuningProblem:
             (_, aux), _ = p.value_and_grad(theta0, np.zeros(cset.size), 1.0, np.ones(cset.size))
             return np.asarray(aux["g"]) + 1.0, float(aux["f"])
 
-        stats, f0 = stats_at(prob)
+        stats0, f0 = stats_at(prob)
+        stats, f_ref = stats0, f0
         if reference is not None:
             # the same compiled program: the untuned gains (base) are an argument, not static
             ref_base = type(space.base)(*(np.asarray(v, dtype=float) for v in reference))
             ref_space = dataclasses.replace(space, base=ref_base)
-            stats = stats_at(dataclasses.replace(prob, space=ref_space))[0]
+            stats, f_ref = stats_at(dataclasses.replace(prob, space=ref_space))
         prob.reference = stats
         prob.scale = scales(cset, limits, prob.reference)
         prob.initial_f = f0
+        prob.reference_f = f_ref
+        # the start is a candidate like any evaluated point: its constraint values, so a
+        # search can compare its points with it (feasible first) without evaluating it again
+        prob.initial_g = np.asarray(stats0, dtype=float) / prob.scale - 1.0
         return prob
 
     # -- static structure --------------------------------------------------------------

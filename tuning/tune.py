@@ -54,6 +54,7 @@ import optax
 
 import hydroarc_jax
 from hydroarc_jax import io
+from hydroarc_jax.controllers.registry import get_gain
 from hydroarc_jax.params import PlantParams, SensorParams
 from hydroarc_jax.plant import PlantConfig
 from hydroarc_jax.simulate import describe_setup
@@ -100,6 +101,14 @@ class TuneResult:
     #: the gains the gate and the relative limits compared with (``initial_gains`` unless
     #: ``ValidationConfig.reference_gains`` named others), resolved once by the run
     reference_gains: object = None
+    #: {name: g} of the start on the training batch (the same limits)
+    initial_constraints: dict = field(default_factory=dict)
+    #: training objective of the reference gains (the start's when no reference was given)
+    reference_loss: float = float("nan")
+    scenario_count: int = 0  # rollouts in the training batch
+    kept_start: bool = False  # no evaluated point beat the start (feasible first)
+    #: where the search started: "the initial gains" or the candidate start it chose
+    search_start: str = "the initial gains"
 
     @property
     def validated(self) -> bool:
@@ -109,6 +118,53 @@ class TuneResult:
     def feasible(self) -> bool:
         """The returned gains met every training limit."""
         return violation(list(self.constraints.values())) <= 0.0
+
+
+def _change(new, old) -> str:
+    return f"{100.0 * (new / old - 1.0):+.1f} %" if old and math.isfinite(old) else "n/a"
+
+
+def summary_lines(result: TuneResult, worst: int = 3) -> list:
+    """The run's outcome as three lines, each saying what its number is: the training
+    objective (what the search minimised, on its training batch), the training feasibility
+    (each training limit's margin ``g = statistic / limit - 1``, met when <= 0) and the
+    acceptance gate's held-out objective and verdict (what validates). ``hydroarc tune``,
+    the pipeline's log and its report print these same lines."""
+    r = result
+    ref_same = r.provenance.get("reference_gains") in (None, "the initial gains")
+    obj = (f"training objective (minimised by the search over its {r.scenario_count} "
+           f"training rollouts): start {r.initial_loss:.4g} -> tuned {r.final_loss:.4g} "
+           f"({_change(r.final_loss, r.initial_loss)})")
+    if not ref_same and math.isfinite(r.reference_loss):
+        obj += f"; reference {r.reference_loss:.4g}"
+    if r.kept_start:
+        obj += "; the start was kept (no evaluated point beat it, feasible first)"
+    g = r.constraints
+    met = sum(1 for v in g.values() if v <= 0.0)
+    bad = sorted(((v, n) for n, v in g.items() if not v <= 0.0), reverse=True)
+    top = max(g.items(), key=lambda kv: kv[1] if math.isfinite(kv[1]) else math.inf,
+              default=None)
+    feas = (f"training feasibility (training limits, margin g = statistic / limit - 1, met "
+            f"when g <= 0): {met} of {len(g)} met")
+    if top is not None:
+        feas += f", largest g {top[1]:+.3f} at {top[0]}"
+    if bad:
+        feas += "; exceeded: " + ", ".join(f"{n} {v:+.3f}" for v, n in bad[:worst])
+        if len(bad) > worst:
+            feas += f" and {len(bad) - worst} more"
+    v = r.validation
+    if v is None:
+        held = "held-out objective: not judged (the acceptance gate was skipped)"
+    else:
+        summ = (v.acceptance or {}).get("summary", {})
+        failed = sum(s["failed"] for s in summ.values())
+        checked = sum(s["checked"] for s in summ.values())
+        held = (f"held-out objective (the acceptance gate's scenarios, unseen seeds; judged "
+                f"against the reference): reference {v.loss_initial:.4g} -> tuned "
+                f"{v.loss_tuned:.4g} ({_change(v.loss_tuned, v.loss_initial)}); validated: "
+                f"{'yes' if v.validated else 'no'} ({checked - failed} of {checked} "
+                "criteria pass)")
+    return [obj, feas, held]
 
 
 # -- helpers -------------------------------------------------------------------------------
@@ -410,8 +466,8 @@ def run_tuning(controller: str = "arc1", params: PlantParams | str | Path | None
                checkpoint: CheckpointConfig = CheckpointConfig(),
                validation: ValidationConfig = ValidationConfig(), *,
                sensor_params: SensorParams = SensorParams(), devices=None,
-               progress: bool = True, callback: Callable[[dict], None] | None = None
-               ) -> TuneResult:
+               progress: bool = True, callback: Callable[[dict], None] | None = None,
+               candidates: Sequence = ()) -> TuneResult:
     """Tune the gains of ``controller`` ('arc1', 'arc2', 'pid') and check them held out.
 
     Args:
@@ -423,6 +479,12 @@ def run_tuning(controller: str = "arc1", params: PlantParams | str | Path | None
       devices: the devices the batches are split over (default: the local devices; on CPU
         call ``hydroarc_jax.parallel.configure_cpu_devices`` first to get one per core).
       callback: called with each new history row (after the checkpoint of that step).
+      candidates: other starting points (gains pytrees or gains.json paths, or (gains,
+        description) pairs). Each gives its
+        values of the *tuned* gains (the untuned ones stay ``init_gains``'); they and the
+        start are evaluated on the training batch in one batch, and the search starts from
+        the best of them (feasible first). ``init_gains`` stays the start the result
+        reports against.
 
     Outputs are written by :func:`write_outputs`, not here (except the checkpoint).
     Raises ValueError for bad settings or a refused resume, TuningError when the initial
@@ -486,22 +548,38 @@ def run_tuning(controller: str = "arc1", params: PlantParams | str | Path | None
                            describe=space.values, extra=extra)
 
     lo, hi = space.log_bounds()
+    theta_start, start_fg, start_source = space.initial_theta(), None, "the initial gains"
+    # a candidate is gains (pytree or path) or a (gains, description) pair
+    cand = [(io.resolve_gains(c[0], controller)[0], str(c[1]))
+            if isinstance(c, tuple) and not hasattr(c, "_fields")
+            else io.resolve_gains(c, controller) for c in candidates]
+    if cand:
+        thetas = np.stack([space.clip(np.log([max(float(get_gain(g, n)), 1e-300)
+                                              for n in space.names])) for g, _ in cand])
+        ev = problem.evaluate(thetas)
+        start_fg = (problem.initial_f, problem.initial_g)
+        for i, (_, src) in enumerate(cand):
+            f_i, g_i = float(ev["f"][i]), np.asarray(ev["g"][i])
+            if better(f_i, violation(list(g_i)), start_fg[0], violation(list(start_fg[1]))):
+                theta_start, start_fg, start_source = thetas[i], (f_i, g_i), src
     history: list = []
     if opt.method == "adam":
-        res = run_adam(space.initial_theta(), opt.iterations, opt.learning_rate, "adam", 0,
+        res = run_adam(theta_start, opt.iterations, opt.learning_rate, "adam", 0,
                        "adam")
         best_theta, best_iter, history = res.best_theta, res.best_iteration, res.history
     else:
-        cres = cma_search(problem.evaluate, space.initial_theta(), lo, hi,
+        cres = cma_search(problem.evaluate, theta_start, lo, hi,
                           generations=opt.iterations, popsize=opt.popsize, sigma0=opt.sigma0,
                           seed=opt.seed, checkpoint=ck, checkpoint_every=checkpoint.every,
                           stds=coordinate_stds(lo, hi) if opt.scaled_steps else None,
                           progress=progress, desc=f"tune {controller} (cma)",
-                          callback=callback, describe=space.values)
+                          callback=callback, describe=space.values,
+                          start=start_fg or (problem.initial_f, problem.initial_g))
         for r in cres.history:
             r["phase"] = "cma"
         history = cres.history
         best_theta, best_iter = cres.best_theta[0], cres.best_generation[0]
+        best_fg = (cres.best_f[0], cres.best_g[0])
         if opt.method == "hybrid" and opt.polish_iterations > 0:
             sec = ck.section("polish") if ck is not None else None
             if sec is not None and sec.get("from_generation") != opt.iterations:
@@ -514,23 +592,24 @@ def run_tuning(controller: str = "arc1", params: PlantParams | str | Path | None
             f0, v0 = cres.best_f[0], cres.best_v[0]
             if better(pres.best_loss, pres.best_violation, f0, v0):
                 best_theta, best_iter = pres.best_theta, pres.best_iteration
+                best_fg = None  # judged by the gradient's evaluator: evaluate it once more
 
     # the returned point, evaluated once more with the evaluator the method compiled
     kept_start = False
     if opt.method == "adam":
         (_, aux), _ = problem.value_and_grad(best_theta, np.zeros(m), 1.0)
         final_f, g_vec = float(aux["f"]), np.asarray(aux["g"])
+    elif best_fg is not None:
+        # the search counted the start as its generation -1 point (feasible first), so the
+        # progress bar's best, this result and the summary are the same point and numbers,
+        # and a search never hands back gains worse than the ones it started from
+        final_f, g_vec = float(best_fg[0]), np.asarray(best_fg[1])
+        if best_iter < 0:  # the search's start: the initial gains or the chosen candidate
+            best_theta = theta_start
+            kept_start = start_source == "the initial gains"
     else:
-        # CMA-ES never evaluates its mean's start as a candidate: the start is judged beside
-        # the best point in the same batch, and kept when it is better (feasible first), so
-        # a search never hands back gains worse than the ones it started from
-        theta0 = space.initial_theta()
-        final = problem.evaluate(np.stack([np.asarray(best_theta), theta0]))
+        final = problem.evaluate(np.asarray(best_theta)[None, :])
         final_f, g_vec = float(final["f"][0]), final["g"][0]
-        f_s, g_s = float(final["f"][1]), final["g"][1]
-        if better(f_s, violation(list(g_s)), final_f, violation(list(g_vec))):
-            kept_start = True
-            best_theta, best_iter, final_f, g_vec = theta0, -1, f_s, g_s
     g_final = {n: float(v) for n, v in zip(problem.cset.names, g_vec)}
 
     # exactly the starting gains when the start was kept (exp(log(g)) may differ in the last bit)
@@ -559,6 +638,8 @@ def run_tuning(controller: str = "arc1", params: PlantParams | str | Path | None
                         "hold_window_s": problem.hold_s},
         "devices": problem.n_devices, "wall_s": wall,
         "kept_start": kept_start,
+        "search_start": start_source,
+        "candidates": [src for _, src in cand],
         "version": hydroarc_jax.__version__,
         "date": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
         "description": _METHOD_TEXT[opt.method],
@@ -568,7 +649,12 @@ def run_tuning(controller: str = "arc1", params: PlantParams | str | Path | None
                       history=history, initial_loss=float(problem.initial_f),
                       final_loss=final_f, best_iteration=int(best_iter), validation=report,
                       provenance=provenance, settings=settings, method=opt.method,
-                      constraints=g_final, wall_s=wall, reference_gains=reference)
+                      constraints=g_final, wall_s=wall, reference_gains=reference,
+                      initial_constraints={n: float(v) for n, v in
+                                           zip(problem.cset.names, problem.initial_g)},
+                      reference_loss=float(problem.reference_f),
+                      scenario_count=len(problem.labels), kept_start=kept_start,
+                      search_start=start_source)
 
 
 _METHOD_TEXT = {
@@ -650,7 +736,8 @@ def history_csv(history: list, names: Sequence[str] = ()) -> str:
         for k in row:
             if k not in cols and k not in names:
                 cols.append(k)
-    order = [c for c in ("iteration", "search") + HISTORY_COLUMNS if c in cols]
+    # each column once: "iteration" is both the first column and one of HISTORY_COLUMNS
+    order = [c for c in dict.fromkeys(("iteration", "search") + HISTORY_COLUMNS) if c in cols]
     cols = order + [c for c in cols if c not in order] + list(names)
 
     def fmt(v):
@@ -692,7 +779,7 @@ def write_outputs(result: TuneResult, out_dir: str | Path, plot: bool = True) ->
     return paths
 
 
-__all__ = ["run_tuning", "tune", "validate_gains", "write_outputs", "history_csv",
+__all__ = ["run_tuning", "tune", "validate_gains", "write_outputs", "history_csv", "summary_lines",
            "TuneResult", "TuningError", "Checkpointer", "adam_search", "optimise",
            "CHECKPOINT_FILE", "ScenarioConfig", "OptimiserConfig", "CheckpointConfig",
            "ValidationConfig", "Limits"]
