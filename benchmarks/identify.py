@@ -24,7 +24,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 import hydroarc_jax  # noqa: E402,F401
 from hydroarc_jax import io  # noqa: E402
 from hydroarc.synth_logs import default_truth, synth_logs  # noqa: E402
-from identification import identify, load_logs  # noqa: E402
+from identification import IdentifyConfig, identify, load_logs  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results"
 COVERED = ("kq1", "kq2", "beta_e", "Fc", "Fs", "vs", "b_v", "valve_hz")
@@ -62,7 +62,7 @@ def bench_coverage(reps: int, first_seed: int = 1, segment_s: float | None = Non
     for i, seed in enumerate(range(first_seed, first_seed + reps)):
         t0 = time.perf_counter()
         logs = synth_logs(None, seed=seed)
-        res = identify(logs, **({"segment_s": segment_s} if segment_s else {}))
+        res = identify(logs, IdentifyConfig(segment_s=segment_s) if segment_s else None)
         row = {"seed": seed, "seconds": time.perf_counter() - t0, "verdict": res.status,
                "status": res.fit["dynamic"]["status"], "rel_error": {}, "covered": {},
                "rel_half_width": {}}

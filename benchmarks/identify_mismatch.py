@@ -104,12 +104,12 @@ def make_logs(seed: int, mismatched: bool, speeds=None, hold_s: float = 1.5, par
 def run_one(seed: int, mismatched: bool, speeds=None, hold_s: float = 1.5, parts=MISMATCHES,
             **identify_options):
     """Identify one set; per parameter the error, the reported interval, the variants."""
-    from identification import identify
+    from identification import IdentifyConfig, identify
 
     t0 = time.perf_counter()
     logs, truth, desc = make_logs(seed, mismatched, speeds, hold_s, parts)
     t1 = time.perf_counter()
-    res = identify(logs, **identify_options)
+    res = identify(logs, IdentifyConfig(**identify_options))
     t2 = time.perf_counter()
     dyn = res.fit["dynamic"]
     var = dyn.get("std_error_variants", {})

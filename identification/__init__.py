@@ -24,8 +24,9 @@ import hydroarc_jax  # noqa: F401  (float64 before any array is built)
 from hydroarc_jax.lazy import lazy_exports
 
 #: Public name -> the submodule that defines it.
-_PUBLIC = {name: "api" for name in ("IDENTIFIABLE", "IdentificationResult", "IdentifyConfig",
-                                    "VerdictThresholds", "identify", "predict", "segment_logs")}
+_PUBLIC = {name: "api" for name in ("IDENTIFIABLE", "identify", "predict", "segment_logs")}
+_PUBLIC.update({name: "config" for name in ("IdentifyConfig", "VerdictThresholds")})
+_PUBLIC["IdentificationResult"] = "result"
 _PUBLIC.update({name: "logs" for name in ("Log", "LoadOptions", "load_log", "load_logs")})
 
 __all__ = ["identify", "IdentifyConfig", "VerdictThresholds", "IdentificationResult",

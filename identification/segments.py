@@ -13,9 +13,11 @@ simulates them all; a short last segment is padded and masked.
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import NamedTuple, Sequence
 
 import numpy as np
+
+from hydroarc_jax.params import PlantParams
 
 from .logs import Log
 
@@ -85,3 +87,14 @@ def noise_std(logs) -> np.ndarray:
         mad = np.median(np.abs(d2 - np.median(d2)))
         out.append(mad / 0.6744897501960817 / np.sqrt(6.0))
     return np.asarray(out)
+
+
+def segment_logs(logs: Sequence[Log], params: PlantParams, segment_s: float = 0.5,
+                 prefix_s: float = 0.3) -> Segments:
+    """Cut logs into the fit's multiple-shooting segments (start states measured, payload and
+    supply per log from its metadata, else ``params``); feed them to :func:`predict`."""
+    Ts = logs[0].Ts
+    L = max(20, int(round(segment_s / Ts)))
+    prefix = max(1, int(round(prefix_s / Ts)))
+    return make_segments(logs, [lg.context(params) for lg in logs], length=L, prefix=prefix)
+

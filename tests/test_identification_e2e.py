@@ -12,7 +12,7 @@ import pytest
 from hydroarc_jax import io
 from hydroarc.cli import main
 from hydroarc.synth_logs import synth_logs
-from identification import identify, load_logs
+from identification import IdentifyConfig, identify, load_logs
 
 LOGS = io.data_path("logs")
 TOL = {"kq1": 0.01, "kq2": 0.01, "beta_e": 0.05, "Fc": 0.10, "b_v": 0.10}
@@ -149,7 +149,7 @@ def _init_with(tmp_path, **changes):
 
 
 def test_fixed_parameter_is_not_estimated(run):
-    res = identify([LOGS], fix=["Fs=330", "vs=0.012"], dynamic=False)
+    res = identify([LOGS], IdentifyConfig(fix=["Fs=330", "vs=0.012"], dynamic=False))
     assert res.params.Fs == 330.0 and res.params.vs == 0.012
     assert "Fs" not in res.std_errors and "vs" not in res.std_errors
     assert res.fit["dynamic"]["status"] == "skipped"

@@ -9,7 +9,7 @@ from scipy.optimize import fsolve
 from hydroarc_jax import io, plant
 from hydroarc_jax.geometry import kinematics
 from hydroarc.synth_logs import default_truth
-from identification import Log, identify
+from identification import IdentifyConfig, Log, identify
 
 pytestmark = pytest.mark.slow
 
@@ -71,7 +71,7 @@ def test_logs_without_transients_cannot_identify_beta_e():
 
 
 def test_valve_bandwidth_and_offset_options():
-    res = identify([io.data_path("logs")], fit_valve=True, fit_offset=True, max_iter=60)
+    res = identify([io.data_path("logs")], IdentifyConfig(fit_valve=True, fit_offset=True, max_iter=60))
     truth = io.load_params(io.data_path("logs") / "truth.json")
     assert res.fit["dynamic"]["status"] == "ok"
     assert res.params.valve_hz == pytest.approx(truth.valve_hz, rel=0.02)

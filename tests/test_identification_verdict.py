@@ -52,14 +52,14 @@ def test_an_impossible_payload_is_refused_before_any_fit(logs):
 
 @pytest.mark.parametrize("slip", list(SLIPS))
 def test_unit_slips_that_pass_the_loader_are_not_ok(logs, slip):
-    res = identify(_slipped(logs, SLIPS[slip]), max_iter=8)
+    res = identify(_slipped(logs, SLIPS[slip]), IdentifyConfig(max_iter=8))
     assert res.status == "failed", (slip, res.reasons)
     assert res.reasons and all(r.split(":")[0] in ("failed", "warning") for r in res.reasons)
     assert any(r.startswith("failed") for r in res.reasons)
 
 
 def test_failed_verdict_is_saved_and_reported(logs, tmp_path):
-    res = identify(_slipped(logs, SLIPS["pressures in bar"]), max_iter=8)
+    res = identify(_slipped(logs, SLIPS["pressures in bar"]), IdentifyConfig(max_iter=8))
     res.save(tmp_path / "params.json")
     doc = json.loads((tmp_path / "params.json").read_text())
     assert doc["status"] == "failed" and doc["reasons"] == res.reasons
@@ -95,7 +95,7 @@ def test_clean_logs_are_ok_and_the_unidentifiable_is_held_at_its_prior(fast_only
 def test_held_prior_from_the_init_file_and_conditional_intervals(logs, fast_only, tmp_path):
     init = tmp_path / "init.json"
     io.save_params(init, io.load_params(), std_errors={"vs": 0.001})
-    res = identify(logs, init=init, propagate_held=False)
+    res = identify(logs, IdentifyConfig(propagate_held=False), init=init)
     assert res.held["vs"]["prior_std"] == 0.001 and res.held["vs"]["source"] == "std_errors of the init file"
     assert res.conditional_on == sorted(res.held)
     assert any("conditional" in r for r in res.reasons) and res.status != "ok"
@@ -112,8 +112,8 @@ def test_held_prior_from_the_init_file_and_conditional_intervals(logs, fast_only
 
 def test_config_object_equals_the_keywords_and_predict_is_public(logs, fast_only):
     cfg = IdentifyConfig(max_iter=40)
-    with pytest.raises(TypeError, match="unknown option"):
-        identify(logs, cfg, no_such_option=1)
+    with pytest.raises(TypeError, match="no_such_option"):
+        identify(logs, cfg, no_such_option=1)  # options are the config's fields, not keywords
     with pytest.raises(Exception, match="valid names"):
         IdentifyConfig(fix={"nope": 1.0})
     assert hash(IdentifyConfig(fix={"vs": 0.01})) == hash(IdentifyConfig(fix=["vs=0.01"]))
