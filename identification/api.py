@@ -31,6 +31,7 @@ from hydroarc_jax.params import PlantParams
 from hydroarc_jax.plant import PlantConfig
 
 from . import dynamic_fit as dfit
+from . import excitation
 from . import uncertainty as unc
 from .config import IDENTIFIABLE, IdentifyConfig, free_parameters, held_priors, resolve_init
 from .dynamic_stage import delayed, run_dynamic
@@ -127,6 +128,16 @@ def identify(paths: Sequence | str | Path, config: IdentifyConfig | None = None,
     val_logs = _load(validate, base, cfg.column_map, cfg.load_options) if validate else []
     warnings: list[str] = []
     reasons: list[tuple[str, str]] = []  # (level, message)
+    logs, dropped = excitation.drop_duplicates(logs)
+    for note in dropped:
+        warnings.append(note)
+        reasons.append(("warning", note))
+    excitation.assign_ids(logs)
+    excitation.assign_ids(val_logs)
+    if cfg.covariance == "logs" and len(logs) < 2:
+        raise InputError(f"the logs covariance clusters over logs and needs two or more; got "
+                         f"{len(logs)} (use robust, gauss-newton or segments)", field="covariance")
+    reasons += excitation.channel_reasons(logs, base)
 
     wopt = cfg.window_options
     windows = [w for i, lg in enumerate(logs) for w in find_windows(lg, i, wopt)]
@@ -245,6 +256,12 @@ def identify(paths: Sequence | str | Path, config: IdentifyConfig | None = None,
     if val_logs:
         fit["validation"], diag["validation"] = _validate(val_logs, params, base, plant_config,
                                                           L, prefix, delay, Ts)
+    std_errors, intervals, correlation = _estimated_only(std_errors, intervals, correlation,
+                                                         held, static, priors, base, fixed,
+                                                         cfg.dynamic and dyn_rec.get("status") == "ok")
+    # A held parameter sits at its prior in the parameter file, whatever the fit had.
+    params = params._replace(**{n: float(h["value"]) for n, h in held.items()
+                                if n not in fixed and float(getattr(params, n)) != float(h["value"])})
     fit["correlation"] = correlation
     fit["intervals_95"] = intervals
     fit["held"] = held
@@ -268,6 +285,36 @@ def identify(paths: Sequence | str | Path, config: IdentifyConfig | None = None,
         correlation=correlation, fit=fit, warnings=warnings, initial=base, static=static,
         logs=logs, windows=windows, provenance=provenance, diagnostics=diag,
         status=status, reasons=reason_text, held=held, conditional_on=conditional)
+
+
+def _estimated_only(std_errors, intervals, correlation, held, static, priors, base, fixed,
+                    dynamic_ok):
+    """A standard error and an interval for estimated parameters only: a parameter held at
+    its prior (by the dynamic stage, or by the static stage for want of speeds when no
+    dynamic stage ran) or whose error is not finite (the data carry nothing on it) is moved
+    to ``held`` (updated in place) with the reason."""
+    if static is not None and not dynamic_ok:
+        for n, why in static.friction.held.items():
+            if n in fixed or n in held:
+                continue
+            v, sd, src = priors[n] if n in priors else (float(getattr(base, n)), None, "plant file")
+            held[n] = {"value": v, "prior_std": sd, "source": src, "propagated": False,
+                       "why": f"not identifiable ({why})"}
+    for n, se in list(std_errors.items()):
+        if n in held or not math.isfinite(se):
+            if n not in held:
+                v, sd, src = priors[n] if n in priors else (float(getattr(base, n)), None, "plant file")
+                held[n] = {"value": v, "prior_std": sd, "source": src, "propagated": False,
+                           "why": "not identifiable (the data carry no information on it: "
+                                  "infinite standard error)"}
+            del std_errors[n]
+    intervals = {n: iv for n, iv in intervals.items() if n in std_errors}
+    if correlation and any(n not in std_errors for n in correlation.get("names", [])):
+        keep = [i for i, n in enumerate(correlation["names"]) if n in std_errors]
+        m = correlation["matrix"]
+        correlation = {"names": [correlation["names"][i] for i in keep],
+                       "matrix": [[m[i][j] for j in keep] for i in keep]}
+    return std_errors, intervals, correlation
 
 
 #: A static-stage estimate further than this factor from the plant file's value is not used

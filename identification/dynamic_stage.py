@@ -261,7 +261,8 @@ def run_stage(solver: dfit.Solver, prob: dfit.FitProblem, cfg: IdentifyConfig, p
     warnings += u.warnings()
     held = {n: {"value": priors[n][0], "prior_std": priors[n][1], "source": priors[n][2],
                 "propagated": bool(cfg.propagate_held),
-                "why": "not identifiable" if n in dropped else "not estimated (structural prior)"}
+                "why": ("not identifiable" + _HINTS.get(n, "")) if n in dropped
+                else "not estimated (structural prior)"}
             for n, f in zip(names, free) if not f}
     conditional = [] if cfg.propagate_held else sorted(held)
     rec.update(status="ok", residual_variance=u.s2, dof=u.dof, n_observations=n_obs,

@@ -175,10 +175,13 @@ class Log:
     metadata: dict = field(default_factory=dict)
     #: File line number of each data row (for error messages about a sample).
     lines: np.ndarray | None = None
+    #: Unique id among the logs of one identification (set by it; see
+    #: :func:`identification.excitation.assign_ids`); None: the file stem.
+    log_id: str | None = None
 
     @property
     def name(self) -> str:
-        return Path(self.path).stem
+        return self.log_id if self.log_id is not None else Path(self.path).stem
 
     @property
     def Ts(self) -> float:

@@ -26,7 +26,7 @@ from hydroarc_jax.geometry import kinematics
 from hydroarc_jax.params import PlantParams
 from hydroarc_jax.plant import PlantConfig
 
-from .logs import Log
+from .excitation import speed_levels
 from .windows import SteadyWindow, line_fit, local_slope
 
 
@@ -233,6 +233,7 @@ class FrictionFit:
     std_errors: dict
     stribeck_identified: bool  # False: Fs, vs kept at their initial values
     rms_residual: float
+    held: dict = field(default_factory=dict)  # {name: why} terms kept at the initial values
 
 
 def fit_friction(v, F, F_se, params: PlantParams, min_stribeck_weight: float = 0.1) -> FrictionFit:
@@ -281,14 +282,26 @@ def fit_friction(v, F, F_se, params: PlantParams, min_stribeck_weight: float = 0
             return _finish(J, r, dict(Fc=Fc, Fs=Fs, vs=vs_stat, b_v=b_v), True)
     # Fc, b_v only, with the Stribeck part of the initial parameters subtracted.
     e = np.exp(-((v / params.vs) ** 2))
-    X = np.stack([(1.0 - e) * sgn, v], axis=1)
     y = F - params.Fs * e * sgn
-    coef, *_ = np.linalg.lstsq(X / sig[:, None], y / sig, rcond=None)
-    Fc, b_v = float(coef[0]), float(coef[1])
-    J = np.stack([(1.0 - e) * sgn, v], axis=1) / sig[:, None]
-    r = (y - X @ coef) / sig
-    res = _finish(J, r, dict(Fc=Fc, b_v=b_v), False)
+    if len(speed_levels(v)) < 2:
+        # One speed (in one or both directions): Coulomb and viscous friction add up to one
+        # number there; b_v is held at the plant file's value and Fc takes the rest.
+        X = ((1.0 - e) * sgn)[:, None]
+        coef, *_ = np.linalg.lstsq(X / sig[:, None], (y - params.b_v * v) / sig, rcond=None)
+        r = (y - params.b_v * v - X @ coef) / sig
+        res = _finish(X / sig[:, None], r, dict(Fc=float(coef[0])), False)
+        res.b_v = float(params.b_v)
+        res.held["b_v"] = (f"the steady windows are at one speed ({abs(v[0]):.3g} m/s): "
+                           "viscous and Coulomb friction need two or more speeds")
+    else:
+        X = np.stack([(1.0 - e) * sgn, v], axis=1)
+        coef, *_ = np.linalg.lstsq(X / sig[:, None], y / sig, rcond=None)
+        Fc, b_v = float(coef[0]), float(coef[1])
+        r = (y - X @ coef) / sig
+        res = _finish(X / sig[:, None], r, dict(Fc=Fc, b_v=b_v), False)
     res.Fs, res.vs = float(params.Fs), float(params.vs)
+    for n in ("Fs", "vs"):
+        res.held[n] = "no steady window slow enough to feel the Stribeck term"
     return res
 
 
@@ -300,14 +313,18 @@ def _friction_jacobian(v, Fc, Fs, vs, b_v, eps_v):
 
 
 def _finish(J, r, values, stribeck) -> FrictionFit:
+    """The fit record; a standard error only where the points over-determine the fit (with
+    as many points as terms the residuals are zero and say nothing about the scatter)."""
     names = list(values)
-    dof = max(1, r.size - len(names))
-    s2 = float(r @ r) / dof
-    try:
-        cov = np.linalg.inv(J.T @ J) * s2
-        se = {n: float(np.sqrt(max(cov[i, i], 0.0))) for i, n in enumerate(names)}
-    except np.linalg.LinAlgError:
-        se = {n: float("inf") for n in names}
+    dof = r.size - len(names)
+    se = {}
+    if dof >= 1:
+        s2 = float(r @ r) / dof
+        try:
+            cov = np.linalg.inv(J.T @ J) * s2
+            se = {n: float(np.sqrt(max(cov[i, i], 0.0))) for i, n in enumerate(names)}
+        except np.linalg.LinAlgError:
+            se = {}
     vals = dict(Fc=np.nan, Fs=np.nan, vs=np.nan, b_v=np.nan)
     vals.update(values)
     return FrictionFit(vals["Fc"], vals["Fs"], vals["vs"], vals["b_v"], se, stribeck,
@@ -342,6 +359,9 @@ def static_stage(logs, windows, params: PlantParams, contexts, config=PlantConfi
     if not fr.stribeck_identified:
         warnings.append("static stage: no steady window slow enough to resolve the Stribeck "
                         f"term; Fs and vs kept at {params.Fs:g} N and {params.vs:g} m/s for now")
+    if not fr.std_errors:
+        warnings.append(f"static stage: {len(data)} friction point(s) for {4 - len(fr.held)} "
+                        "term(s): no standard errors (nothing over-determines them)")
     se = {"kq1": flow.kq1_se, "kq2": flow.kq2_se, **fr.std_errors}
     new = params._replace(kq1=flow.kq1, kq2=flow.kq2, Fc=max(fr.Fc, 0.0), Fs=max(fr.Fs, 0.0),
                           vs=fr.vs, b_v=max(fr.b_v, 0.0))

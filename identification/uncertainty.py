@@ -306,7 +306,10 @@ def robust_uncertainty(blk, free, held, prior_var, dp_dtheta, values, names, cos
     variants["quantiles"] = {k: float(v) for k, v in q.items()}
     variants["held_contribution"] = {n: float(s * abs(d)) for n, s, d in zip(sel_names, held_sd, D)}
     if method == "robust":
-        half = np.max(np.stack([q[k] * sds[k] for k in ("gauss-newton", "segments", "logs")]), axis=0)
+        # One log has no between-log spread to measure (its t quantile is infinite): the
+        # widest of the other two, and the verdict says the logs variant was not available.
+        kinds = ("gauss-newton", "segments", "logs") if n_logs > 1 else ("gauss-newton", "segments")
+        half = np.max(np.stack([q[k] * sds[k] for k in kinds]), axis=0)
         sd = half / Z95
         _, corr = _corr(phys["segments"])
         cov = corr * np.outer(sd, sd)

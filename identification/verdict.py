@@ -87,6 +87,15 @@ def judge(cfg, fit, dyn, params, base, std_errors, held, conditional, reasons):
     if conditional and held and not held.get(next(iter(held)), {}).get("propagated", True):
         out.append(("warning", f"intervals are conditional on the held values of "
                                f"{', '.join(sorted(held))}"))
+    guessed = [(n, h) for n, h in held.items() if str(h.get("why", "")).startswith("not identifiable")]
+    if guessed:
+        out.append(("warning", "not estimated, held at the prior (no standard error, no "
+                               "interval): " + "; ".join(f"{n} = {h['value']:.4g}, {h['why']}"
+                                                         for n, h in guessed)))
+    if fit.get("n_logs") == 1 and status_dyn == "ok":
+        out.append(("warning", "one log: the spread of the estimates between runs cannot be seen, "
+                               "so the intervals rest on the segments of this run alone; add runs "
+                               "at other speeds and in the other direction"))
     status = "ok"
     if any(lvl == "failed" for lvl, _ in out):
         status = "failed"
