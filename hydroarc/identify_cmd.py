@@ -72,18 +72,48 @@ REPORT_PATTERNS = ("fit_*.png", "validation_*.png")
 
 
 def _load_options(args):
-    """The loader settings of the --delimiter, --decimal and --no-unit-checks flags."""
+    """The loader settings of the --delimiter, --decimal, --no-unit-checks, --resample,
+    --max-gap and --u-full-scale-ma flags."""
     from identification.logs import LoadOptions
 
     delimiter = {"tab": "\t", "\\t": "\t"}.get(args.delimiter, args.delimiter)
     if delimiter is not None and len(delimiter) != 1:
         raise InputError(f"expected one character or 'tab', got {args.delimiter!r}",
                          field="--delimiter")
+    kw = {}
+    for flag, name, value in (("--resample", "resample", args.resample),
+                              ("--max-gap", "max_gap_s", args.max_gap),
+                              ("--u-full-scale-ma", "u_full_scale_ma", args.u_full_scale_ma)):
+        if value is not None:
+            kw[name] = value
+    if args.max_gap is not None and args.resample is None:
+        raise InputError("only means something with --resample", field="--max-gap")
     try:
         return LoadOptions(delimiter=delimiter, decimal=args.decimal,
-                           plausibility=not args.no_unit_checks)
+                           plausibility=not args.no_unit_checks, **kw)
+    except InputError as e:
+        flag = {"resample": "--resample", "max_gap_s": "--max-gap",
+                "u_full_scale_ma": "--u-full-scale-ma"}.get(e.field, "--delimiter")
+        raise InputError(e.message, field=flag) from None
     except ValueError as e:
         raise InputError(str(e), field="--delimiter") from None
+
+
+def _payloads(items) -> dict | None:
+    """['run3.csv=12.5', ...] -> {'run3.csv': 12.5} (--payload-kg FILE=KG)."""
+    out = {}
+    for item in items or ():
+        if "=" not in item:
+            raise InputError(f"expected FILE=KG, got {item!r}", field="--payload-kg")
+        k, v = item.rsplit("=", 1)
+        try:
+            kg = float(v)
+        except ValueError:
+            kg = float("nan")
+        if not (math.isfinite(kg) and 0 <= kg):
+            raise InputError(f"{k}: expected a payload >= 0 kg, got {v!r}", field="--payload-kg")
+        out[k.strip()] = kg
+    return out or None
 
 
 def _name_values(items, flag: str, valid) -> dict:
@@ -155,7 +185,8 @@ def identify_config(args):
             raise InputError(f"must be > 0 seconds, got {v!r}", field=flag)
     if args.max_iter < 1:
         raise InputError(f"must be >= 1, got {args.max_iter}", field="--max-iter")
-    kw = dict(fix=args.fix, columns=parse_column_map(args.columns), fit_offset=args.fit_offset,
+    kw = dict(fix=args.fix, columns=parse_column_map(args.columns), payloads=_payloads(args.payload_kg),
+              fit_offset=args.fit_offset,
               fit_valve=args.fit_valve, fit_leakage=args.fit_leakage,
               dynamic=not args.static_only, segment_s=args.segment_s, prefix_s=args.prefix_s,
               max_iter=args.max_iter, covariance=args.covariance, valve_model=valve_model,
@@ -280,7 +311,21 @@ def register(subparsers) -> None:
                    "data has commas and no points)")
     q.add_argument("--no-unit-checks", action="store_true",
                    help="skip the unit-slip and metadata plausibility checks (only for a rig "
-                   "outside the bounds of identification/logs.py)")
+                   "outside the bounds of identification/log_checks.py)")
+    q.add_argument("--resample", nargs="?", type=float, const=1e-3, default=None, metavar="S",
+                   help="resample every log onto a fixed period (default 0.001 s, the control "
+                   "period) before the checks: x, p1, p2 linearly interpolated, the command u "
+                   "held; for logs with sampling jitter or short gaps")
+    q.add_argument("--max-gap", type=float, default=None, metavar="S",
+                   help="with --resample: the longest gap bridged (default 0.01 s); a longer "
+                   "one is refused, naming its line")
+    q.add_argument("--u-full-scale-ma", type=float, default=None, metavar="MA",
+                   help="for a command logged in mA (u[mA]): the current that means the full "
+                   "command u_max (e.g. 10 for a +-10 mA valve); or '# u_full_scale_mA: 10' in "
+                   "the file. A command in %% of u_max (u[%%]) needs nothing")
+    q.add_argument("--payload-kg", action="append", default=[], metavar="FILE=KG",
+                   help="payload of a log whose file does not say it (a '# payload_kg: KG' "
+                   "line); FILE is its path or name; repeatable")
     g = q.add_argument_group(
         "structure search", "When the residuals of the first fit show model mismatch (a "
         "channel's residual variance above 2x the noise, or residuals not white in more than "

@@ -17,6 +17,7 @@ verdict -> fit metrics and, optionally, prediction of held-out logs.
 
 from __future__ import annotations
 
+import copy
 import datetime
 import hashlib
 import math
@@ -50,13 +51,13 @@ __all__ = ["IDENTIFIABLE", "identify", "predict", "segment_logs"]
 NOISE_FLOOR = np.array([1e-6, 100.0, 100.0])
 
 
-def _load(paths, params, columns, options) -> list[Log]:
+def _load(paths, params, columns, options, payloads=None) -> list[Log]:
     if isinstance(paths, (str, Path)):
         paths = [paths]
     paths = list(paths)
     if paths and all(isinstance(p, Log) for p in paths):
-        return paths
-    return load_logs(paths, params, columns, options)
+        return [copy.copy(p) for p in paths]  # their ids are set here, not on the caller's
+    return load_logs(paths, params, columns, options, payloads)
 
 
 def _sha256(path) -> str | None:
@@ -124,7 +125,8 @@ def identify(paths: Sequence | str | Path, config: IdentifyConfig | None = None,
     base = resolve_init(init)
     if fixed:
         base = io.params_from_dict({**base._asdict(), **fixed}, "--fix")
-    logs = _load(paths, base, cfg.column_map, cfg.load_options)
+    payloads = dict(cfg.payloads) if cfg.payloads else None
+    logs = _load(paths, base, cfg.column_map, cfg.load_options, payloads)
     val_logs = _load(validate, base, cfg.column_map, cfg.load_options) if validate else []
     warnings: list[str] = []
     reasons: list[tuple[str, str]] = []  # (level, message)

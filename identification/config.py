@@ -60,6 +60,7 @@ class IdentifyConfig:
 
     fix: {name: value} (or ['name=value']) held fixed; any PlantParams field.
     columns: column-name map {file column: canonical name}.
+    payloads: {log file (path or name): payload in kg} for logs whose files do not say it.
     fit_offset / fit_valve / fit_leakage: also estimate the valve null offset / the valve
       bandwidth ``valve_hz`` (default on: it is dropped, with a warning, when the logs carry
       no information on it) / the leakages Ctm, Cem1, Cem2.
@@ -89,6 +90,7 @@ class IdentifyConfig:
 
     fix: Mapping | Sequence | None = None
     columns: Mapping | None = None
+    payloads: Mapping | None = None
     fit_offset: bool = False
     fit_valve: bool = True
     fit_leakage: bool = False
@@ -116,6 +118,18 @@ class IdentifyConfig:
         object.__setattr__(self, "fix", tuple(sorted(fixed.items())))
         if self.columns is not None and not isinstance(self.columns, tuple):
             object.__setattr__(self, "columns", tuple(dict(self.columns).items()))
+        if self.payloads is not None and not isinstance(self.payloads, tuple):
+            pl = {}
+            for k, v in dict(self.payloads).items():
+                try:
+                    kg = float(v)
+                except (TypeError, ValueError):
+                    kg = float("nan")
+                if not (math.isfinite(kg) and kg >= 0):
+                    raise InputError(f"{k}: payload must be a number >= 0 kg, got {v!r}",
+                                     field="payload_kg")
+                pl[str(k)] = kg
+            object.__setattr__(self, "payloads", tuple(sorted(pl.items())))
         if self.prior_std is not None and not isinstance(self.prior_std, tuple):
             ps = {}
             for k, v in dict(self.prior_std).items():

@@ -26,6 +26,10 @@ SI = {"time": "s", "length": "m", "velocity": "m/s", "pressure": "Pa", "voltage"
 COLUMN_DIMENSION = {"t": "time", "x": "length", "v": "velocity", "u": "voltage",
                     "p1": "pressure", "p2": "pressure", "ps": "pressure", "pr": "pressure"}
 
+#: Units of the valve command that are not volts: their factor depends on the valve (the
+#: command limit u_max, a current's full scale), so the loader resolves them per plant.
+COMMAND_UNITS = {"%": "%", "ma": "mA"}
+
 # Case-insensitive spellings (loggers write "BAR", "Mpa", "v"); the exact spelling wins, and
 # no two units of one dimension differ only by case (mPa is not a unit anyone logs).
 _FOLDED = {dim: {u.lower(): (u, f) for u, f in units.items()} for dim, units in DIMENSIONS.items()}
@@ -58,10 +62,12 @@ def factor(column: str, unit: str) -> float:
 
 def valid(column: str) -> str:
     """The units a column accepts, for error messages."""
-    return ", ".join(DIMENSIONS[COLUMN_DIMENSION[column]])
+    extra = ", % (of u_max), mA (with its full scale)" if column == "u" else ""
+    return ", ".join(DIMENSIONS[COLUMN_DIMENSION[column]]) + extra
 
 
 def is_unit(text: str) -> bool:
     """Whether ``text`` is a unit of any dimension (to recognise a units row)."""
     u = normalise(text)
-    return any(lookup(dim, u) is not None for dim in DIMENSIONS) or u in ("-", "1", "")
+    return (any(lookup(dim, u) is not None for dim in DIMENSIONS) or u in ("-", "1", "")
+            or u.lower() in COMMAND_UNITS)

@@ -1,6 +1,8 @@
 """Files real loggers write: each format feature loads to exactly the arrays of the same log
 written in the plain bundled format (same digits, so the same doubles bit for bit), and the
-vectorised block parser agrees with float() on any decimal token."""
+reader (pandas) agrees with float() on any decimal token."""
+
+import gzip
 
 import numpy as np
 import pytest
@@ -8,7 +10,6 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from hydroarc_jax.io import InputError
-from identification.csvblock import padded, parse_fast
 from identification.logs import LoadOptions, Log, load_log, parse_column_map
 
 N = 400
@@ -137,17 +138,16 @@ def test_long_comment_lines_load(tmp_path, reference):
     """Comment lines beyond the csv module's 131072-character field limit are comments."""
     long = "# " + "x" * 300_000
     text = long + "\n# payload_kg: 10\n" + _text(mid_comment=long + ", with; delimiters\t\"quotes")
-    lg = load_log(_write(tmp_path, text), options=LoadOptions(block_bytes=4096))
+    lg = load_log(_write(tmp_path, text))
     _same(lg, reference)
     assert lg.metadata["payload_kg"] == 10.0
     assert lg.lines[N // 2] == 3 + N // 2 + 2  # two metadata lines, header, the comment
 
 
-@pytest.mark.parametrize("threads", [1, 3])
-def test_small_blocks_keep_line_numbers(tmp_path, reference, threads):
-    """Blocks of 1 kB (many blocks, lines cut across them), parsed in the calling thread or
-    on a pool: same arrays, right line numbers, the error of the first bad block."""
-    opt = LoadOptions(block_bytes=1024, threads=threads)
+def test_line_numbers_and_errors_name_the_line(tmp_path, reference):
+    """A comment between the rows: same arrays, right line numbers; the first bad cell and a
+    ragged row are named by line and column."""
+    opt = LoadOptions()
     text = _text(meta="# a: 1\n", mid_comment="# here")
     lg = load_log(_write(tmp_path, text), options=opt)
     _same(lg, reference)
@@ -250,63 +250,43 @@ def test_from_arrays_validates_like_a_file(reference):
     assert ref.x[0] == pytest.approx(0.0200, abs=2e-3)  # the input arrays were not modified
 
 
-# -- the block parser against float() --------------------------------------------------------
+# -- the reader against float() --------------------------------------------------------------
 
 _token = st.builds(
     lambda sign, ip, point, fp: sign + ip + (("." + fp) if point else ""),
     st.sampled_from(["", "-"]),
-    st.text("0123456789", min_size=0, max_size=8),
+    st.text("0123456789", min_size=0, max_size=9),
     st.booleans(),
-    st.text("0123456789", min_size=0, max_size=8),
-).filter(lambda s: any(c.isdigit() for c in s) and len(s.lstrip("-").replace(".", "")) <= 15)
+    st.text("0123456789", min_size=0, max_size=12),
+).filter(lambda s: any(c.isdigit() for c in s))
 
 
-@settings(max_examples=200, deadline=None)
-@given(st.integers(1, 6).flatmap(lambda k: st.tuples(
-    st.just(k), st.lists(st.lists(_token, min_size=k, max_size=k), min_size=1, max_size=30))),
-    st.sampled_from([",", ";", "\t"]))
-def test_block_parser_is_bit_identical_to_float(shape, delim):
-    k, rows = shape
-    block = "".join(delim.join(r) + "\n" for r in rows).encode()
-    got = parse_fast(padded(block), len(block), ord(delim), k)
-    want = np.array([[float(c) for c in r] for r in rows])
-    if got is None:  # only when the digits make an integer beyond 2**53
-        assert any(int(c.lstrip("-").replace(".", "") or "0") >= 2 ** 53 for r in rows for c in r)
-        return
-    assert np.array_equal(got.view(np.uint64), want.view(np.uint64))
-
-
-@pytest.mark.parametrize("block", [b"1,2\n3\n", b"1,,2\n", b"1.2.3,4\n", b"a,1\n", b"1e5,2\n",
-                                   b"+1,2\n", b" 1,2\n", b"-,1\n", b".,1\n", b"123456789,1\n",
-                                   b"1,2", b"1-2,3\n", b"1.123456789,2\n", b"--1,2\n", b"1;2\n",
-                                   b"nan,1\n", b"1,2,\n"])
-def test_block_parser_hands_on_what_it_does_not_handle(block):
-    assert parse_fast(padded(block), len(block), ord(","), 2) is None
+@settings(max_examples=60, deadline=None)
+@given(st.lists(_token, min_size=1, max_size=40), st.sampled_from([",", ";", "\t"]))
+def test_reader_is_bit_identical_to_float(tmp_path_factory, tokens, delim):
+    """Any decimal token in the x column (read as m) is the double float() makes of it."""
+    n = 100
+    xs = [tokens[i % len(tokens)] for i in range(n)]
+    rows = [delim.join([f"{i * 1e-3:.3f}", x, "15", "29", "1.5"]) for i, x in enumerate(xs)]
+    text = delim.join(["t", "x", "p1[bar]", "p2[bar]", "u"]) + "\n" + "\n".join(rows) + "\n"
+    p = tmp_path_factory.mktemp("tok") / "run.csv"
+    p.write_text(text)
+    lg = load_log(p, options=LoadOptions(plausibility=False, x_margin=1e30))
+    want = np.array([float(x) for x in xs])
+    assert np.array_equal(lg.x.view(np.uint64), want.view(np.uint64))
 
 
 @settings(max_examples=25, deadline=None)
 @given(delim=st.sampled_from([",", ";", "\t"]), comma=st.booleans(), quote=st.booleans(),
-       units_row=st.booleans(), bom=st.booleans(), crlf=st.booleans(),
-       block=st.sampled_from([700, 4096, 1 << 17]))
+       units_row=st.booleans(), bom=st.booleans(), crlf=st.booleans(), gz=st.booleans())
 def test_any_combination_of_format_features(tmp_path_factory, reference, delim, comma, quote,
-                                            units_row, bom, crlf, block):
+                                            units_row, bom, crlf, gz):
     decimal = "," if comma and delim != "," else "."
     kw = dict(delim=delim, decimal=decimal, quote=quote, newline="\r\n" if crlf else "\n")
     if units_row:
         kw.update(header=list(COLS), units_row=["s", "mm", "bar", "bar", "V"])
     raw = _text(**kw).encode()
-    p = tmp_path_factory.mktemp("combo") / "run.csv"
-    p.write_bytes((b"\xef\xbb\xbf" if bom else b"") + raw)
-    _same(load_log(p, options=LoadOptions(block_bytes=block)), reference)
-
-
-def test_block_parser_ninth_character_per_column():
-    """A column of 8 digits and a point (a 10 M-row log's time) beside short columns and a
-    column of longer tokens: each column takes its own path, bit-identical to float()."""
-    rows = [("1234.5678", "-0.5", "123456.789", "7"), ("99999.999", "12.25", "-1.0", "-0.0"),
-            ("-.12345678", "3", "12345678.12345678", "0.001"), ("1.5", "-7.125", "0", "8")]
-    block = "".join(",".join(r) + "\n" for r in rows).encode()
-    got = parse_fast(padded(block), len(block), ord(","), 4)
-    want = np.array([[float(c) for c in r] for r in rows])
-    assert got is not None
-    assert np.array_equal(got.view(np.uint64), want.view(np.uint64))
+    data = (b"\xef\xbb\xbf" if bom else b"") + raw
+    p = tmp_path_factory.mktemp("combo") / ("run.csv.gz" if gz else "run.csv")
+    p.write_bytes(gzip.compress(data) if gz else data)
+    _same(load_log(p), reference)
