@@ -1,16 +1,20 @@
-"""Log loader benchmark: rows/s of ``identification.logs.load_log`` (parse + every check) against
-a bare ``np.loadtxt`` of the same file, and the peak memory of each (in a fresh subprocess).
+"""Log loader benchmark: the loader (``identification.logs.load_log``: pandas' C parser, then
+every check) against the bare parsers it could be built on and against the hand-written
+reader it replaced, on the same file: wall time, CPU time and peak memory, each load in a
+fresh subprocess (the cost one ``hydroarc identify`` call pays).
 
-    python benchmarks/identify_loader.py --rows 10000000        # ~430 MB log in a temp folder
-    python benchmarks/identify_loader.py --rows 1000000 --repeat 5
-    python benchmarks/identify_loader.py --rows 10000000 --log /tmp/big10m.csv   # kept for reruns
+    python benchmarks/identify_loader.py --rows 1000000
+    python benchmarks/identify_loader.py --rows 10000000 --repeat 1 --log /tmp/big10m.csv
 
-The log is the bundled format (``t[s],x[mm],p1[bar],p2[bar],u[V]``, 4-5 decimals, 1 kHz) of a
-plausible motion (a 10 s triangle over most of the stroke), so every plausibility check runs
-and passes. Timings alternate the two loaders and keep the best of ``--repeat`` runs each
-(the machine may be shared); memory is ``ru_maxrss`` of a subprocess that only imports,
-loads and exits, reported as the peak and as the peak above the process's size after its
-imports, each divided by the file size. Not a test: nothing is asserted.
+Loaders: ``load_log`` (parse, SI units, line numbers, every check); ``pandas`` (bare
+``read_csv``, C engine, float64, comments on); ``pyarrow`` (bare ``pyarrow.csv.read_csv``,
+multithreaded; it cannot skip comment lines, so the file's metadata lines are skipped by
+count); ``previous`` (the hand-written block parser this project used before, run from the
+git history: ``--previous-commit``); ``loadtxt`` (``np.loadtxt``, for scale). polars is
+measured when it is installed. The log is the bundled format (``t[s],x[mm],p1[bar],p2[bar],
+u[V]``, 4-5 decimals, 1 kHz) of a plausible motion, so every check runs and passes. Memory
+is the peak resident size above the process's size after its imports (Linux: VmHWM reset
+after the imports). Results in docs/log_formats.md. Not a test: nothing is asserted.
 """
 
 from __future__ import annotations
@@ -32,6 +36,8 @@ sys.path.insert(0, str(ROOT))
 
 HEADER = "# payload_kg: 10\n# rig: benchmark (synthetic)\nt[s],x[mm],p1[bar],p2[bar],u[V]\n"
 SKIP = HEADER.count("\n")
+#: The last commit with the hand-written reader (identification/logs.py + csvblock.py).
+PREVIOUS = "2b25191"
 
 
 def write_log(path: Path, rows: int, seed: int = 0, chunk: int = 200_000) -> int:
@@ -53,17 +59,16 @@ def write_log(path: Path, rows: int, seed: int = 0, chunk: int = 200_000) -> int
     return path.stat().st_size
 
 
-def _ours(path, threads=None):
-    from identification.logs import LoadOptions, load_log
-    return load_log(path, options=LoadOptions(threads=threads))
-
-
-def _ours1(path):
-    return _ours(path, threads=1)
-
-
-def _loadtxt(path):
-    return np.loadtxt(path, delimiter=",", skiprows=SKIP, comments="#")
+def previous_package(dest: Path, commit: str) -> Path:
+    """The previous reader's modules from git, as a package ``previous_logs`` in ``dest``."""
+    pkg = dest / "previous_logs"
+    pkg.mkdir(parents=True, exist_ok=True)
+    (pkg / "__init__.py").write_text("")
+    for name in ("logs.py", "csvblock.py", "units.py"):
+        text = subprocess.run(["git", "show", f"{commit}:identification/{name}"], cwd=ROOT,
+                              check=True, capture_output=True, text=True).stdout
+        (pkg / name).write_text(text)
+    return dest
 
 
 def _status(field: str) -> int | None:
@@ -76,115 +81,105 @@ def _status(field: str) -> int | None:
     return None
 
 
+def _prepare(which: str):
+    """Import what the loader needs (outside the timing) and return the load function."""
+    if which == "load_log":
+        from identification.logs import load_log
+        return lambda p: len(load_log(p))
+    if which == "previous":
+        from previous_logs.logs import load_log as old  # noqa: F401 (from --child's path)
+        return lambda p: len(old(p))
+    if which == "pandas":
+        import pandas as pd
+        return lambda p: len(pd.read_csv(p, comment="#", dtype=np.float64, engine="c"))
+    if which == "pyarrow":
+        import pyarrow.csv as pc
+        ro = pc.ReadOptions(skip_rows=SKIP - 1)
+        return lambda p: pc.read_csv(p, read_options=ro).num_rows
+    if which == "polars":
+        import polars as pl
+        return lambda p: pl.read_csv(p, comment_prefix="#").height
+    if which == "loadtxt":
+        return lambda p: len(np.loadtxt(p, delimiter=",", skiprows=SKIP, comments="#"))
+    raise ValueError(which)
+
+
 def child(which: str, path: str):
-    """Run in a subprocess: import, note the size, load once, report the peak. On Linux the
-    peak (VmHWM) is reset after the imports (``/proc/self/clear_refs``), so the transient
-    peak of importing jax does not hide the load's; elsewhere ru_maxrss is the whole run's."""
-    if which == "ours":
-        import identification.logs  # noqa: F401  (the loader's imports: numpy, jax via the core)
-    base = _status("VmRSS")
+    """In a fresh subprocess: import, reset the peak, load once, report."""
+    fn = _prepare(which)
+    base = _status("VmRSS") or 0
     try:
         Path("/proc/self/clear_refs").write_text("5")
         reset = True
     except OSError:
         reset = False
     t0, c0 = time.perf_counter(), time.process_time()
-    out = _ours(path) if which == "ours" else _loadtxt(path)
+    rows = fn(path)
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     peak = _status("VmHWM") if reset else None
     if peak is None:
         peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
-    if base is None:
-        base = 0
-    print(json.dumps({"base": base, "peak": peak, "wall": wall, "cpu": cpu, "rows": len(out),
-                      "reset": reset}))
+    print(json.dumps({"wall": wall, "cpu": cpu, "rows": rows, "above": peak - base, "reset": reset}))
 
 
-def measure_memory(which: str, path: Path) -> dict:
+def run_child(which: str, path: Path, extra_path: Path) -> dict:
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), str(extra_path)]))
     r = subprocess.run([sys.executable, __file__, "--child", which, str(path)], check=True,
-                       capture_output=True, text=True, cwd=ROOT)
+                       capture_output=True, text=True, cwd=ROOT, env=env)
     return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+def available() -> list[str]:
+    out = ["load_log", "previous", "pandas"]
+    for mod, name in (("pyarrow", "pyarrow"), ("polars", "polars")):
+        try:
+            __import__(mod)
+            out.append(name)
+        except ImportError:
+            pass
+    return out + ["loadtxt"]
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--rows", type=int, default=1_000_000)
-    ap.add_argument("--repeat", type=int, default=3)
-    ap.add_argument("--dir", help="folder for the log (default: a temporary one, removed after)")
-    ap.add_argument("--log", metavar="FILE", help="use (and keep) this log: written there if "
-                    "it does not exist or has another row count (a 10 M-row log takes minutes "
-                    "to write)")
+    ap.add_argument("--repeat", type=int, default=3, help="fresh-process loads per loader (best kept)")
+    ap.add_argument("--log", metavar="FILE", help="use (and keep) this log file")
+    ap.add_argument("--previous-commit", default=PREVIOUS)
+    ap.add_argument("--skip", default="", help="comma-separated loaders to leave out")
     ap.add_argument("--child", nargs=2, metavar=("WHICH", "PATH"), help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.child:
         return child(*args.child)
 
-    with tempfile.TemporaryDirectory(dir=args.dir) as tmp:
+    with tempfile.TemporaryDirectory() as tmp:
         path = Path(args.log) if args.log else Path(tmp) / "big.csv"
-        t0 = time.perf_counter()
         rows_file = path.with_name(path.name + ".rows")
-        if args.log and path.is_file() and rows_file.is_file() \
-                and rows_file.read_text().strip() == str(args.rows):
+        t0 = time.perf_counter()
+        if path.is_file() and rows_file.is_file() and rows_file.read_text().strip() == str(args.rows):
             size, how = path.stat().st_size, "reused"
         else:
             size, how = write_log(path, args.rows), "written"
-            if args.log:
-                rows_file.write_text(str(args.rows))
-        print(f"log: {args.rows:,} rows, {size / 1e6:.1f} MB, {how} in {time.perf_counter() - t0:.1f} s "
-              f"({os.cpu_count()} CPUs; numpy {np.__version__})")
-        from identification.logs import load_log
-        lg = load_log(path)  # warm-up (imports, page cache); also checks the result
-        ref = _loadtxt(path)
-        same = all(np.array_equal(getattr(lg, c), ref[:, i] * f)
-                   for i, (c, f) in enumerate([("t", 1.0), ("x", 1e-3), ("p1", 1e5), ("p2", 1e5),
-                                               ("u", 1.0)]))
-        del lg, ref
-        runs = (("ours", _ours), ("ours1", _ours1), ("loadtxt", _loadtxt))
-        wall = {w: np.inf for w, _ in runs}
-        cpu = {w: np.inf for w, _ in runs}
+            rows_file.write_text(str(args.rows))
+        extra = previous_package(Path(tmp) / "prev", args.previous_commit)
+        print(f"log: {args.rows:,} rows, {size / 1e6:.1f} MB, {how} in {time.perf_counter() - t0:.1f} s; "
+              f"{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f}")
+        loaders = [w for w in available() if w not in args.skip.split(",")]
+        best: dict = {}
         for _ in range(args.repeat):
-            for which, fn in runs:  # alternating, so a busy spell hits all of them
-                t0, c0 = time.perf_counter(), time.process_time()
-                out = fn(path)
-                wall[which] = min(wall[which], time.perf_counter() - t0)
-                cpu[which] = min(cpu[which], time.process_time() - c0)
-                del out
-        mem = {w: measure_memory(w, path) for w in ("ours", "loadtxt")}
-    from identification.logs import default_threads
-
-    print(f"best of {args.repeat}; CPU s = process time (all threads), the fairer figure when the "
-          f"machine is shared; default threads now: {default_threads()} (load average "
-          f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs)")
-    print(f"{'loader':>34s} {'wall s':>7s} {'rows/s':>11s} {'CPU s':>7s} {'peak RSS':>9s} {'/file':>6s} "
-          f"{'above imports':>13s} {'/file':>6s}")
-    labels = {"ours": "load_log (threads: default)", "ours1": "load_log (threads=1)",
-              "loadtxt": "np.loadtxt"}
-    for which, _ in runs:
-        m = mem.get(which)
-        memtxt = (f"{m['peak'] / 1e6:7.0f}MB {m['peak'] / size:6.2f} {(m['peak'] - m['base']) / 1e6:11.0f}MB "
-                  f"{(m['peak'] - m['base']) / size:6.2f}") if m else ""
-        print(f"{labels[which]:>34s} {wall[which]:7.3f} {args.rows / wall[which]:11,.0f} {cpu[which]:7.3f} "
-              + memtxt)
-    print(f"speed ratio load_log / np.loadtxt (rows/s, wall): default threads "
-          f"{wall['loadtxt'] / wall['ours']:.2f}x, one thread {wall['loadtxt'] / wall['ours1']:.2f}x; "
-          f"CPU time: one thread {cpu['loadtxt'] / cpu['ours1']:.2f}x, default threads (all "
-          f"threads' CPU) {cpu['loadtxt'] / cpu['ours']:.2f}x")
-    fresh = {w: m["wall"] for w, m in mem.items()}
-    fresh_cpu = {w: m["cpu"] for w, m in mem.items()}
-    print(f"one load in a fresh process (the memory runs: what one identify call pays, first "
-          f"touch of the output pages included; one sample each): load_log {fresh['ours']:.3f} s "
-          f"wall / {fresh_cpu['ours']:.3f} s CPU, np.loadtxt {fresh['loadtxt']:.3f} / "
-          f"{fresh_cpu['loadtxt']:.3f} s; ratio {fresh['loadtxt'] / fresh['ours']:.2f}x wall, "
-          f"{fresh_cpu['loadtxt'] / fresh_cpu['ours']:.2f}x CPU")
-    print(json.dumps({"rows": args.rows, "fresh_process_wall_s": fresh,
-                      "fresh_process_cpu_s": fresh_cpu, "bytes": size, "repeat": args.repeat,
-                      "wall_s": wall, "cpu_s": cpu,
-                      "peak_over_file": {w: m["peak"] / size for w, m in mem.items()},
-                      "peak_above_imports_over_file": {w: (m["peak"] - m["base"]) / size
-                                                       for w, m in mem.items()}}))
-    print(f"SI values equal to np.loadtxt's times the unit factors: {same}")
-    print("load_log also converts to SI, checks time, sampling, ranges and units, and keeps the "
-          "line number of every row; np.loadtxt only parses.")
+            for which in loaders:  # alternating, so a busy spell hits all of them
+                m = run_child(which, path, extra)
+                assert m["rows"] == args.rows, (which, m["rows"])
+                b = best.setdefault(which, m)
+                for k in ("wall", "cpu", "above"):
+                    b[k] = min(b[k], m[k])
+        print(f"best of {args.repeat} fresh-process loads; load average now {os.getloadavg()[0]:.1f}")
+        print(f"{'loader':>10s} {'wall s':>8s} {'rows/s':>12s} {'CPU s':>7s} {'peak above imports':>19s} {'/file':>6s}")
+        for which in loaders:
+            m = best[which]
+            print(f"{which:>10s} {m['wall']:8.3f} {args.rows / m['wall']:12,.0f} {m['cpu']:7.3f} "
+                  f"{m['above'] / 1e6:17.0f}MB {m['above'] / size:6.2f}")
+        print(json.dumps({"rows": args.rows, "bytes": size, "repeat": args.repeat, "best": best}))
 
 
 if __name__ == "__main__":

@@ -6,7 +6,6 @@ pressures in bar under a pascal one, time in ms under seconds), each named with 
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING
 import re
 
 import numpy as np
@@ -15,9 +14,6 @@ from hydroarc_jax.io import InputError
 from hydroarc_jax.params import PlantParams
 
 from . import units as U
-
-if TYPE_CHECKING:
-    from .logs import LoadOptions, Log
 
 # -- physical bounds of the plausibility checks -------------------------------------------
 #: Longest plausible sample interval, s. The valve (10 Hz) and the oil column (tens of Hz)
@@ -90,7 +86,7 @@ def _quantity(value, default_unit: str | None, dimension: str):
     return number * hit[1], hit[0]
 
 
-def check_metadata(meta: dict, path, meta_lines: dict, opt: LoadOptions):
+def check_metadata(meta: dict, path, meta_lines: dict, opt):
     """Payload and supply pressure given in the metadata: numbers in physical ranges. A
     recognised supply key (``Ps``, ``supply_bar``, ``supply_pressure: 69 bar``) is stored
     in SI as ``supply_Pa`` (used by :meth:`Log.context` when there is no ``ps`` column)."""
@@ -139,11 +135,11 @@ def check_metadata(meta: dict, path, meta_lines: dict, opt: LoadOptions):
 
 # -- checks -------------------------------------------------------------------------------
 
-def _where(log: Log, i: int) -> dict:
+def _where(log, i: int) -> dict:
     return {"line": int(log.lines[i])} if log.lines is not None else {}
 
 
-def _at(log: Log, i: int) -> str:
+def _at(log, i: int) -> str:
     return "" if log.lines is not None else f" (sample {i})"
 
 
@@ -192,7 +188,7 @@ def _median_inplace(a: np.ndarray) -> float:
     return float(0.5 * (a[k - 1] + a[k]))
 
 
-def check_values(log: Log, cols: dict, params: PlantParams, opt: LoadOptions):
+def check_values(log, cols: dict, params: PlantParams, opt):
     path = log.path
     raw = {c: cols[c].raw for c in cols}
     unit = {c: cols[c].unit for c in cols}

@@ -124,7 +124,7 @@ def read_table(path, column_map: dict, options) -> RawTable:
     first_line = nxt_line
     columns = _parse_rows(data, buf, start, cols, delim, decimal, len(cells), iso, path, first_line)
     n = next(iter(columns.values())).shape[0]
-    lines = _row_lines(buf, start, n, first_line)
+    lines = _row_lines(path, data, start, n, first_line)
     return RawTable(columns, cols, lines, metadata, meta_lines, iso)
 
 
@@ -261,7 +261,7 @@ def _parse_rows(data, buf, start, cols, delim, decimal, ncells, iso, path, first
                                  line=first_line) from None
             out["t"] = (ts - ts.iloc[0]).dt.total_seconds().to_numpy(dtype=np.float64)
         else:
-            out[c.canon] = s.to_numpy(dtype=np.float64, copy=False)
+            out[c.canon] = s.to_numpy(dtype=np.float64, copy=True)  # owned: scaled in place
     if len(df) and any(np.isnan(a).any() for a in out.values()):
         _diagnose(buf, start, cols, delim, decimal, ncells, iso, path, first_line)
     return out
@@ -303,22 +303,57 @@ def _diagnose(buf, start, cols, delim, decimal, ncells, iso, path, first_line):
                                  field=c.raw, line=line)
 
 
-def _row_lines(buf, start: int, n: int, first_line: int) -> np.ndarray:
+def _chunks(path, data, start: int, size: int = 1 << 24):
+    """The bytes from ``start`` on in chunks of ``size``: read from the file (a plain one is
+    not mapped whole, so its pages do not all become resident) or cut from ``data``."""
+    if isinstance(data, bytes):
+        view = memoryview(data)
+        for i in range(start, len(data), size):
+            yield np.frombuffer(view[i:i + size], np.uint8)
+        return
+    buf = np.empty(size, np.uint8)
+    with open(path, "rb") as f:
+        f.seek(start)
+        while True:
+            got = f.readinto(memoryview(buf))
+            if not got:
+                return
+            yield buf[:got]
+
+
+def _row_lines(path, data, start: int, n: int, first_line: int) -> np.ndarray:
     """The file line of each of the ``n`` rows from ``start``: consecutive when the data
-    part has exactly as many line ends as rows (no comments or blank lines between them)."""
-    a = np.frombuffer(buf, dtype=np.uint8)[start:]
-    ends = 0
-    step = 1 << 24
-    for i in range(0, a.size, step):
-        ends += int(np.count_nonzero(a[i:i + step] == 10))
-    if a.size and a[-1] != 10:
+    part has exactly as many line ends as rows (no comments or blank lines between them),
+    else found line by line (a line is skipped when blank or when it starts with '#')."""
+    ends, last = 0, 10
+    for c in _chunks(path, data, start):
+        ends += int(np.count_nonzero(c == 10))
+        last = int(c[-1])
+    if last != 10:
         ends += 1  # the last line has no line end
     if ends == n:
         return np.arange(first_line, first_line + n, dtype=np.int32)
-    lines = np.fromiter((ln for ln, _ in _data_lines(buf, start, first_line)), dtype=np.int32)
-    if lines.size != n:  # rows of delimiters only are rows to pandas
-        lines = np.fromiter((ln for ln, t in _data_lines(buf, start, first_line)), np.int32)[:n]
-    return lines
+    out = []
+    line = first_line
+    carry = b""
+    for c in _chunks(path, data, start):
+        block = carry + c.tobytes()
+        cut = block.rfind(b"\n") + 1
+        block, carry = block[:cut], block[cut:]
+        a = np.frombuffer(block, np.uint8)
+        nl = np.flatnonzero(a == 10)
+        starts = np.concatenate(([0], nl[:-1] + 1)) if nl.size else np.zeros(0, np.int64)
+        first = a[starts] if starts.size else a[:0]
+        keep = ~((first == 35) | (first == 10) | (first == 13))
+        odd = np.flatnonzero((first == 32) | (first == 9))  # leading blanks: look at the text
+        for k in odd:
+            keep[k] = not _is_blank_or_comment(_text(block[starts[k]:nl[k] + 1]))
+        out.append(line + np.flatnonzero(keep).astype(np.int32))
+        line += int(nl.size)
+    if carry and not _is_blank_or_comment(_text(carry)):
+        out.append(np.array([line], np.int32))
+    lines = np.concatenate(out) if out else np.zeros(0, np.int32)
+    return lines[:n]
 
 
 def _read_parquet(path, column_map: dict) -> RawTable:
@@ -339,7 +374,7 @@ def _read_parquet(path, column_map: dict) -> RawTable:
             out[c.canon] = (s - s.iloc[0]).dt.total_seconds().to_numpy(np.float64)
             continue
         try:
-            out[c.canon] = s.to_numpy(dtype=np.float64)
+            out[c.canon] = s.to_numpy(dtype=np.float64, copy=True)
         except (TypeError, ValueError):
             raise InputError("not a column of numbers", path, field=c.raw) from None
     return RawTable(out, cols, None, {}, {}, False)

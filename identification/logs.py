@@ -271,7 +271,7 @@ def load_log(path, params: PlantParams | None = None, column_map: dict | None = 
             factor = c.factor
         if factor != 1.0:
             with np.errstate(over="ignore"):  # 1e306 bar: inf Pa, refused by the range checks
-                arr = arr * factor
+                arr *= factor
         data[c.canon] = arr
     t = data["t"]
     if raw.iso_time:
