@@ -38,6 +38,8 @@ COMMANDS = (
     ("compare", "simulate_cmd", "the paper's comparison: ARC1, ARC2, PID on its four experiments"),
     ("synth-logs", "identify_cmd", "write synthetic constant-velocity test logs"),
     ("identify", "identify_cmd", "identify flow gains, bulk modulus and friction from logs"),
+    ("replay", "replay_cmd",
+     "re-simulate logged closed-loop runs with the identified plant and gains (free-run fit)"),
     ("tune", "tune_cmd",
      "tune controller gains over a scenario batch (CMA-ES, Adam or both; constraints; Pareto front)"),
     ("sweep", "sweep_cmd", "evaluate a grid of gains over payloads and experiments (heatmaps)"),

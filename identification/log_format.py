@@ -12,7 +12,7 @@ from hydroarc_jax.io import InputError
 from . import units as U
 
 REQUIRED = ("t", "x", "p1", "p2", "u")
-OPTIONAL = ("v", "ps", "pr")
+OPTIONAL = ("v", "ps", "pr", "xd")
 KNOWN = REQUIRED + OPTIONAL
 
 #: Accepted units per column (lower case) and their factor to SI (see :mod:`.units`).

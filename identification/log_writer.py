@@ -8,7 +8,8 @@ from .log_format import UNITS
 
 #: How each column is written by :func:`write_log` (unit, decimals).
 WRITE_FORMAT = {"t": ("s", 4), "x": ("mm", 4), "v": ("mm/s", 3), "p1": ("bar", 4),
-                "p2": ("bar", 4), "ps": ("bar", 4), "pr": ("bar", 4), "u": ("V", 5)}
+                "p2": ("bar", 4), "ps": ("bar", 4), "pr": ("bar", 4), "u": ("V", 5),
+                "xd": ("mm", 4)}
 
 
 def log_to_csv(log, metadata: dict | None = None, columns=("t", "x", "p1", "p2", "u")) -> str:

@@ -11,7 +11,8 @@ One file per run::
 
 Required columns: ``t`` (s), ``x`` (m, cylinder displacement), ``p1``, ``p2`` (Pa, cap and rod
 side) and ``u`` (V, valve command, held from this row's time to the next one's). Optional:
-``v`` (m/s), ``ps``, ``pr`` (Pa, supply and return). A unit in brackets after the name is
+``v`` (m/s), ``ps``, ``pr`` (Pa, supply and return), ``xd`` (m, the desired position of a
+closed-loop run, for replay). A unit in brackets after the name is
 converted to SI; other columns are ignored. ``#`` lines are comments anywhere.
 
 What real loggers write is read too (docs/log_formats.md): ``,``, ``;`` or tab as the
@@ -129,6 +130,8 @@ class Log:
     v: np.ndarray | None = None
     ps: np.ndarray | None = None
     pr: np.ndarray | None = None
+    #: The desired position of a closed-loop run (m), for ``hydroarc replay``.
+    xd: np.ndarray | None = None
     metadata: dict = field(default_factory=dict)
     #: File line number of each data row (for error messages about a sample).
     lines: np.ndarray | None = None
@@ -161,7 +164,7 @@ class Log:
         return ctx
 
     @classmethod
-    def from_arrays(cls, t, x, p1, p2, u, *, v=None, ps=None, pr=None, units: dict | None = None,
+    def from_arrays(cls, t, x, p1, p2, u, *, v=None, ps=None, pr=None, xd=None, units: dict | None = None,
                     metadata: dict | None = None, name: str = "<arrays>",
                     params: PlantParams | None = None,
                     options: LoadOptions = LoadOptions()) -> "Log":
@@ -171,7 +174,7 @@ class Log:
         :class:`InputError` naming ``name``, the column and the sample index."""
         params = params if params is not None else PlantParams()
         units = dict(units or {})
-        given = {"t": t, "x": x, "p1": p1, "p2": p2, "u": u, "v": v, "ps": ps, "pr": pr}
+        given = {"t": t, "x": x, "p1": p1, "p2": p2, "u": u, "v": v, "ps": ps, "pr": pr, "xd": xd}
         for c in units:
             if c not in KNOWN:
                 raise InputError(f"units given for unknown column {c!r}; valid: {', '.join(KNOWN)}",

@@ -23,7 +23,7 @@ DIMENSIONS: dict[str, dict[str, float]] = {
 SI = {"time": "s", "length": "m", "velocity": "m/s", "pressure": "Pa", "voltage": "V",
       "mass": "kg", "force": "N"}
 #: Dimension of each log column.
-COLUMN_DIMENSION = {"t": "time", "x": "length", "v": "velocity", "u": "voltage",
+COLUMN_DIMENSION = {"t": "time", "x": "length", "xd": "length", "v": "velocity", "u": "voltage",
                     "p1": "pressure", "p2": "pressure", "ps": "pressure", "pr": "pressure"}
 
 #: Units of the valve command that are not volts: their factor depends on the valve (the
