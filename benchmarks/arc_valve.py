@@ -30,7 +30,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import hydroarc_jax  # noqa: E402,F401
-from hydroarc_jax import io  # noqa: E402
+from hydroarc_jax import gains_files, jsonfiles, plant_files  # noqa: E402
 from hydroarc_jax.controllers import make_controller  # noqa: E402
 from hydroarc_jax.params import ArcValveGains, SensorParams  # noqa: E402
 from hydroarc_jax.plant import PlantConfig  # noqa: E402
@@ -57,8 +57,8 @@ def _metrics(controller, gains, model, batch, opts=(), sp=SensorParams()):
 
 def gain_sets(extra=()):
     """(label, controller, gains, options) of every compared set."""
-    paper = io.load_gains(None, "arc1")[1]
-    v = io.load_gains(None, "arc1v")[1]
+    paper = gains_files.load_gains(None, "arc1")[1]
+    v = gains_files.load_gains(None, "arc1v")[1]
     high = v._replace(kp=50.0, k2s=50.0, k3s=50.0)
     # the tuner's starting point: the best point of a grid under the same limits
     grid = v._replace(kp=30.0, k2s=30.0, k3s=30.0, k4=16.0, deriv_hz=15.0,
@@ -79,7 +79,7 @@ def gain_sets(extra=()):
     ]
     for spec in extra:
         label, _, path = spec.partition("=")
-        name, g, _ = io.load_gains(path, "arc1v")
+        name, g, _ = gains_files.load_gains(path, "arc1v")
         sets.append((label, name, g, ()))
     return sets
 
@@ -87,9 +87,9 @@ def gain_sets(extra=()):
 def exact_sensor_sets():
     """The issue's first experiment: kp = k2s = k3s = 50 (paper adaptation rates), exact
     sensors; the plain ARC1 against the valve step (k4 = 100), and the step without du_d/dt."""
-    paper = io.load_gains(None, "arc1")[1]
+    paper = gains_files.load_gains(None, "arc1")[1]
     high = paper._replace(kp=50.0, k2s=50.0, k3s=50.0)
-    v = io.load_gains(None, "arc1v")[1]
+    v = gains_files.load_gains(None, "arc1v")[1]
     vhigh = ArcValveGains(**high._asdict(), k4=100.0, deriv_hz=v.deriv_hz)
     return [
         ("exact sensors: ARC1, paper gains", "arc1", paper, ()),
@@ -101,7 +101,7 @@ def exact_sensor_sets():
 
 
 def run_exact():
-    params = io.load_params()
+    params = plant_files.load_params()
     batch, labels = make_batch(params, ["fast-p2p"], PAYLOADS, (1,), [{}])
     rows = []
     for label, controller, gains, opts in exact_sensor_sets():
@@ -125,7 +125,7 @@ def markdown_exact(rows) -> str:
 
 
 def run(seeds=SEEDS, valves=VALVES, extra=()):
-    params = io.load_params()
+    params = plant_files.load_params()
     perts = [{} if m == 1.0 else {"valve_hz": m} for m in valves]
     batch, labels = make_batch(params, ["fast-p2p"], PAYLOADS, seeds, perts)
     rows = []
@@ -136,7 +136,7 @@ def run(seeds=SEEDS, valves=VALVES, extra=()):
         wall = time.perf_counter() - t
         for vi, mult in enumerate(valves):
             rec = {"set": label, "controller": controller, "options": dict(opts),
-                   "valve_x": mult, "gains": io.gains_document(controller, gains)["gains"]}
+                   "valve_x": mult, "gains": gains_files.gains_document(controller, gains)["gains"]}
             for f in FIELDS:
                 per = []
                 for p in PAYLOADS:
@@ -197,7 +197,7 @@ def main(argv=None):
         doc = {"what": __doc__.splitlines()[0], "payloads_kg": PAYLOADS,
                "seeds": SEEDS[:1] if a.quick else SEEDS, "rows": rows, "table": text,
                "exact_sensor_rows": exact, "exact_sensor_table": text_exact}
-        io.write_atomic(a.out, io.dumps(doc))
+        jsonfiles.write_atomic(a.out, jsonfiles.dumps(doc))
 
 
 if __name__ == "__main__":

@@ -47,7 +47,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from hydroarc_jax import PlantConfig, SensorParams, io, plant, sensors  # noqa: E402
+from hydroarc_jax import PlantConfig, SensorParams, plant, sensors  # noqa: E402
+from hydroarc_jax import gains_files, plant_files  # noqa: E402
 from hydroarc_jax.c_controller import write_c_controller  # noqa: E402
 from hydroarc_jax.c_controller.replay import record_closed_loop  # noqa: E402
 from hydroarc_jax.controllers import make_controller  # noqa: E402
@@ -57,7 +58,7 @@ from hydroarc_jax.reference import filter_sequence  # noqa: E402
 TS = 1e-3
 SP = SensorParams()
 CONFIG = PlantConfig()
-PARAMS = io.load_params()
+PARAMS = plant_files.load_params()
 
 BENCH_MAIN = r"""
 #define _POSIX_C_SOURCE 199309L
@@ -193,7 +194,7 @@ def main(argv=None):
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         for name in args.controllers.split(","):
-            gains = io.load_gains(None, name)[1]
+            gains = gains_files.load_gains(None, name)[1]
             ctrl = make_controller(name, gains.as_arrays(), PARAMS, Ts=TS)
             raw, u_rec, _ = (np.asarray(a) for a in jax.jit(
                 lambda s0, xr, nz: _record(ctrl, PARAMS, s0, xr, nz))(s0, x_ref, noise))

@@ -66,7 +66,7 @@ SCALED = ("kp", "k2s", "k3s", "gamma1", "gamma2")
 
 
 def plant_file(name: str, cache: Path) -> Path:
-    from hydroarc_jax import io
+    from hydroarc_jax import jsonfiles, plant_files
 
     path = cache / f"plant_{name}.json"
     if path.is_file():
@@ -75,29 +75,30 @@ def plant_file(name: str, cache: Path) -> Path:
     if PLANTS[name] is None:
         from identification import identify
 
-        identify([io.data_dir() / "logs"]).save(path)
+        identify([jsonfiles.data_dir() / "logs"]).save(path)
         return path
-    truth = io.load_params(io.data_dir() / "logs" / "truth.json")
+    truth = plant_files.load_params(jsonfiles.data_dir() / "logs" / "truth.json")
     change = {}
     for k, v in PLANTS[name].items():
         change[k] = float(v[1:]) if isinstance(v, str) else getattr(truth, k) * v
-    io.save_params(path, truth._replace(**change))
+    plant_files.save_params(path, truth._replace(**change))
     return path
 
 
 def start_file(name: str, cache: Path) -> Path:
-    from hydroarc_jax import io
+    from hydroarc_jax import gains_files, jsonfiles
     from hydroarc_jax.controllers.registry import get_gain, set_gains
 
     path = cache / f"start_{name}.json"
     if path.is_file():
         return path
     cache.mkdir(parents=True, exist_ok=True)
-    paper = io.load_gains(io.data_path("gains_arc_paper.json"), "arc1")[1]
+    paper = gains_files.load_gains(jsonfiles.data_path("gains_arc_paper.json"), "arc1")[1]
     k = STARTS[name]
     g = set_gains(paper, {n: float(get_gain(paper, n)) * k for n in SCALED})
     g = type(g)(*(__import__("numpy").asarray(v, dtype=float) for v in g))
-    io.save_gains(path, "arc1", g, provenance={"source": f"the paper's gains, {SCALED} x{k:g}"})
+    gains_files.save_gains(path, "arc1", g,
+                           provenance={"source": f"the paper's gains, {SCALED} x{k:g}"})
     return path
 
 

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hydroarc_jax import io
+from hydroarc_jax import gains_files, jsonfiles, plant_files
 
 V = importlib.import_module("tuning.validate")
 
@@ -25,10 +25,11 @@ EXPS = ("fast-p2p", "slow-p2p", "sine")
 
 
 def entries(pid_tuned):
-    out = [("ARC1, paper gains", "arc1", io.data_path("gains_arc_paper.json")),
-           ("ARC1, tuned (data/gains_arc1_tuned.json)", "arc1", io.data_path("gains_arc1_tuned.json")),
-           ("ARC1-V, tuned (data/gains_arc1v.json)", "arc1v", io.data_path("gains_arc1v.json")),
-           ("PID+FF, classical", "pid", io.data_path("gains_pid.json"))]
+    data = jsonfiles.data_path
+    out = [("ARC1, paper gains", "arc1", data("gains_arc_paper.json")),
+           ("ARC1, tuned (data/gains_arc1_tuned.json)", "arc1", data("gains_arc1_tuned.json")),
+           ("ARC1-V, tuned (data/gains_arc1v.json)", "arc1v", data("gains_arc1v.json")),
+           ("PID+FF, classical", "pid", data("gains_pid.json"))]
     if pid_tuned:
         out.append(("PID+FF, tuned", "pid", Path(pid_tuned)))
     return out
@@ -36,9 +37,9 @@ def entries(pid_tuned):
 
 def evaluate(controller, path, spec):
     sc = spec.scenarios
-    gains = io.load_gains(path, controller)[1]
+    gains = gains_files.load_gains(path, controller)[1]
     rows = []
-    summ = V.evaluate(controller, gains, io.load_params(), list(EXPS),
+    summ = V.evaluate(controller, gains, plant_files.load_params(), list(EXPS),
                       sorted(float(p) for p in sc.payloads_kg), [int(s) for s in sc.seeds],
                       sc.duration_s, perturbations=sc.perturbation_dicts(), rows=rows)
     fast = {}

@@ -22,7 +22,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import hydroarc_jax  # noqa: E402,F401
-from hydroarc_jax import io  # noqa: E402
+from hydroarc_jax import jsonfiles, plant_files  # noqa: E402
 from hydroarc.synth_logs import default_truth, synth_logs  # noqa: E402
 from identification import identify, load_logs  # noqa: E402
 
@@ -38,7 +38,7 @@ def _save(name, doc):
 
 
 def bench_time():
-    logs = io.data_path("logs")
+    logs = jsonfiles.data_path("logs")
     t0 = time.perf_counter()
     res = identify([logs])
     cold = time.perf_counter() - t0
@@ -146,8 +146,8 @@ def bench_scipy(n_logs: int, rtol: float, max_nfev: int = 30):
     from identification.static_fit import static_stage, valve_state
     from identification.windows import find_windows
 
-    base = io.load_params()
-    all_logs = load_logs([io.data_path("logs")])
+    base = plant_files.load_params()
+    all_logs = load_logs([jsonfiles.data_path("logs")])
     order = ("ext_v080p00mmps", "ret_v080p00mmps", "ext_v150p00mmps", "ret_v150p00mmps")
     logs = [lg for name in order for lg in all_logs if lg.name == name][:n_logs]
     ctx = [lg.context(base) for lg in logs]

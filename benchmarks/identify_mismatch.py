@@ -36,7 +36,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import hydroarc_jax  # noqa: E402,F401
-from hydroarc_jax import io  # noqa: E402
+from hydroarc_jax import plant_files  # noqa: E402
 from hydroarc_jax.params import SensorParams  # noqa: E402
 from hydroarc_jax.plant import PlantConfig  # noqa: E402
 
@@ -54,7 +54,7 @@ def _synth():
 def draw_truth(seed: int):
     """A random truth around the bundled plant, and the mismatch settings of the seed."""
     rng = np.random.default_rng(10_000 + seed)
-    base = io.load_params()
+    base = plant_files.load_params()
     Fc = rng.uniform(150.0, 320.0)
     truth = base._replace(
         kq1=base.kq1 * rng.uniform(0.88, 1.12), kq2=base.kq2 * rng.uniform(0.88, 1.12),

@@ -127,10 +127,10 @@ def _scenarios(B: int, duration: float | None, seed0: int = 0):
     import jax.numpy as jnp
     import numpy as np
 
-    from hydroarc_jax import io, sensors
+    from hydroarc_jax import plant_files, sensors
     from hydroarc_jax.simulate import build
 
-    params = io.load_params()
+    params = plant_files.load_params()
     ctrl, s0, x_ref = build("arc1", "fast-p2p", params, duration=duration)
     T = x_ref.shape[0]
     keys = jax.random.split(jax.random.PRNGKey(seed0), B)
@@ -140,8 +140,8 @@ def _scenarios(B: int, duration: float | None, seed0: int = 0):
 
 
 def _forward_fn(ctrl, params, s0, x_ref, mesh, record=False):
-    from hydroarc_jax.params import SensorParams
     from hydroarc_jax.parallel import shard_vmap
+    from hydroarc_jax.params import SensorParams
     from hydroarc_jax.plant import PlantConfig
     from hydroarc_jax.rollout import rollout
 
@@ -277,10 +277,10 @@ def worker_dtype(a) -> dict:
 def _tuning_batch(experiments, horizon_s, n_payloads=4, n_seeds=32):
     import numpy as np
 
-    from hydroarc_jax import io
+    from hydroarc_jax import plant_files
     from tuning.loss import make_batch
 
-    params = io.load_params()
+    params = plant_files.load_params()
     batch, _ = make_batch(params, experiments, list(np.linspace(0, 45, n_payloads)),
                           list(range(n_seeds)), [{}], horizon_s)
     return params, batch
@@ -691,7 +691,7 @@ def main(argv=None) -> int:
                               f"{'_quick' if quick else ''}.json")
     out.parent.mkdir(parents=True, exist_ok=True)
     sys.path.insert(0, str(ROOT))
-    from hydroarc_jax.io import dumps, write_atomic
+    from hydroarc_jax.jsonfiles import dumps, write_atomic
 
     write_atomic(out, dumps(r))
     print(f"\nwrote {out}")

@@ -31,7 +31,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import hydroarc_jax  # noqa: E402,F401
-from hydroarc_jax import io  # noqa: E402
+from hydroarc_jax import gains_files, plant_files  # noqa: E402
 from hydroarc_jax.params import SensorParams  # noqa: E402
 from tuning.gain_space import GainSpace, gains_from_theta  # noqa: E402
 from tuning.loss import (TRUTH_CONFIG, LossWeights, batch_loss, make_batch,  # noqa: E402
@@ -71,8 +71,8 @@ def main(argv=None):
     ap.add_argument("--out", default="bench_out/tune_baselines")
     a = ap.parse_args(argv)
     out = Path(a.out)
-    params = io.load_params()
-    _, init, _ = io.load_gains(None, a.controller)
+    params = plant_files.load_params()
+    _, init, _ = gains_files.load_gains(None, a.controller)
     payloads, experiments, perts = DEFAULT_PAYLOADS_KG, DEFAULT_EXPERIMENTS, perturbation_set(None)
     if a.quick:
         a.iterations, a.horizon, payloads, perts = 4, 0.3, (0.0, 45.0), [{}]

@@ -51,7 +51,7 @@ r = run_tuning("arc1", None, None, scen, opt, CheckpointConfig(None),
                ValidationConfig(enabled=False), progress=False)
 wall = time.perf_counter() - t0
 t1 = time.perf_counter()
-v = validate_gains("arc1", r.gains, r.initial_gains, hydroarc_jax.io.load_params(),
+v = validate_gains("arc1", r.gains, r.initial_gains, hydroarc_jax.plant_files.load_params(),
                    dataclasses.replace(ValidationConfig(), experiments=scen.experiments),
                    opt.weights, opt.objective)
 gate = time.perf_counter() - t1

@@ -9,7 +9,7 @@ a command parses arguments, checks every input (files, flags, output paths: see
 
 One error policy, here at the boundary:
 
-- :class:`hydroarc_jax.io.InputError` (bad input, found before any computation): one message
+- :class:`hydroarc_jax.errors.InputError` (bad input, found before any computation): one message
   naming the file, line and field, exit code 2, nothing written;
 - a run that fails (a divergence, a failed validation): the command writes its outputs, says
   where, and returns 1;
@@ -26,7 +26,7 @@ import os
 import sys
 import traceback
 
-from hydroarc_jax import __version__, limits
+from hydroarc_jax import __version__, input_limits
 
 #: Subcommands, in the order of the pipeline: (name, module of this package that registers
 #: it, one-line help). Only the chosen command's module is imported (``hydroarc --help`` and
@@ -152,30 +152,30 @@ def _one_line(e: BaseException, limit: int = 300) -> str:
     return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
-#: Flags every command checks against :mod:`hydroarc_jax.limits` before its own work, by
+#: Flags every command checks against :mod:`hydroarc_jax.input_limits` before its own work, by
 #: argparse destination: durations in s, single seeds, seed counts, chunk sizes.
 _DURATION_FLAGS = {"duration": "--duration", "horizon_s": "--horizon-s",
                    "heldout_duration": "--heldout-duration"}
 _SEED_FLAGS = {"seed": "--seed"}
-_COUNT_FLAGS = {"seeds": ("--seeds", limits.MAX_SEEDS, "noise seeds per scenario"),
-                "heldout_seeds": ("--heldout-seeds", limits.MAX_SEEDS, "noise seeds"),
-                "chunk_size": ("--chunk-size", limits.MAX_CHUNK_SIZE, "memory grows with it")}
+_COUNT_FLAGS = {"seeds": ("--seeds", input_limits.MAX_SEEDS, "noise seeds per scenario"),
+                "heldout_seeds": ("--heldout-seeds", input_limits.MAX_SEEDS, "noise seeds"),
+                "chunk_size": ("--chunk-size", input_limits.MAX_CHUNK_SIZE, "memory grows with it")}
 
 
 def check_limits(args) -> None:
     """The documented limits of the flags a command has (InputError: exit 2, before any
     work). Commands check their other inputs themselves."""
-    from hydroarc_jax import io
+    from hydroarc_jax import input_limits
 
     for dest, flag in _DURATION_FLAGS.items():
         if getattr(args, dest, None) is not None:
-            setattr(args, dest, io.check_duration(getattr(args, dest), flag))
+            setattr(args, dest, input_limits.check_duration(getattr(args, dest), flag))
     for dest, flag in _SEED_FLAGS.items():
         if getattr(args, dest, None) is not None:
-            io.check_seed(getattr(args, dest), flag)
+            input_limits.check_seed(getattr(args, dest), flag)
     for dest, (flag, hi, why) in _COUNT_FLAGS.items():
         if getattr(args, dest, None) is not None:
-            io.check_count(getattr(args, dest), flag, hi, reason=why)
+            input_limits.check_count(getattr(args, dest), flag, hi, reason=why)
 
 
 def main(argv=None) -> int:
@@ -187,7 +187,7 @@ def main(argv=None) -> int:
         return 2
     if not getattr(args, "no_compile_cache", False):
         enable_compile_cache()
-    from hydroarc_jax.io import InputError
+    from hydroarc_jax.errors import InputError
 
     from . import outputs
 

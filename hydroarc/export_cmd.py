@@ -7,17 +7,19 @@ import sys
 from pathlib import Path
 
 from hydroarc_jax import export as ex
-from hydroarc_jax import io
+from hydroarc_jax import input_limits, jsonfiles
+from hydroarc_jax.errors import InputError
 
 from . import outputs
 
 DESCRIPTION = """\
-Export a gains file (written by 'hydroarc tune', format of hydroarc_jax.io.save_gains) with
-everything a real-time target needs to run the controller: the gains, Gamma, the theta bounds
-and initial estimates, w2, w3, Sc3, Sc4, Ts, the reference filter (s + wf)^3 continuous (A, B)
-and zero-order-hold discretised at Ts (Ad, Bd), the plant constants the controller uses (A1,
-A2, Vh1, Vh2, kq1, kq2, Ps, Pr, J0, geometry a, b, L0, stroke, u_max), the derived
-scaled-model constants, units, provenance and the validation flag.
+Export a gains file (written by 'hydroarc tune', format of
+hydroarc_jax.gains_files.save_gains) with everything a real-time target needs to run the
+controller: the gains, Gamma, the theta bounds and initial estimates, w2, w3, Sc3, Sc4, Ts,
+the reference filter (s + wf)^3 continuous (A, B) and zero-order-hold discretised at Ts (Ad,
+Bd), the plant constants the controller uses (A1, A2, Vh1, Vh2, kq1, kq2, Ps, Pr, J0, geometry
+a, b, L0, stroke, u_max), the derived scaled-model constants, units, provenance and the
+validation flag.
 
 The plant constants come from --params if given, else from the parameter file named in the
 gains file's provenance.params_file, else from the bundled defaults. Numbers are written
@@ -65,7 +67,7 @@ def _export_c_controller(args) -> int:
     from hydroarc_jax.c_controller import write_c_controller
 
     if args.out is None:
-        raise io.InputError("c-controller writes a folder: give --out DIR", field="--out")
+        raise InputError("c-controller writes a folder: give --out DIR", field="--out")
     inp = ex.load_for_export(args.gains, args.params, args.ts, args.force)
     provenance = {**inp.source, "validated": inp.validated,
                   "forced": bool(inp.force and not inp.validated)}
@@ -80,14 +82,14 @@ def _preflight(args) -> None:
     """Before anything is read further or written: Ts within the limits (--ts, else the gains
     file's), and --out neither an input (the gains file, --params, the parameter file the
     gains name) nor unwritable. Sets ``args.ts`` to the checked value."""
-    doc = io.read_json(args.gains, "gains file")
+    doc = jsonfiles.read_json(args.gains, "gains file")
     prov = doc.get("provenance") if isinstance(doc.get("provenance"), dict) else {}
     if args.ts is not None:
-        args.ts = io.check_control_period(args.ts, field="--ts")
+        args.ts = input_limits.check_control_period(args.ts, field="--ts")
     else:
         ts, where = ex.judged_period(doc)
         if ts is not None:
-            args.ts = io.check_control_period(ts, args.gains, where)
+            args.ts = input_limits.check_control_period(ts, args.gains, where)
     inputs = [args.gains, args.params]
     ref = prov.get("params_file")
     if isinstance(ref, str) and ref and "\x00" not in ref:
@@ -107,8 +109,8 @@ def cmd_export(args) -> int:
     if fmt is None:
         fmt = ex.SUFFIXES.get(Path(args.out).suffix.lower()) if args.out else None
         if fmt is None:
-            raise io.InputError(f"give --format ({', '.join(ex.FORMATS)}); it cannot be "
-                                f"inferred from --out", field="--format")
+            raise InputError(f"give --format ({', '.join(ex.FORMATS)}); it cannot be "
+                             f"inferred from --out", field="--format")
     text = ex.export_gains(args.gains, fmt, out=args.out, params_path=args.params, Ts=args.ts,
                            force=args.force)
     if args.out is None:

@@ -9,7 +9,7 @@ import os
 import sys
 from pathlib import Path
 
-from hydroarc_jax.io import InputError
+from hydroarc_jax.errors import InputError
 
 from . import options, outputs
 
@@ -46,15 +46,15 @@ def _speeds(text):
 
 
 def synth_main(args) -> int:
-    from hydroarc_jax import io
+    from hydroarc_jax import input_limits, plant_files
 
     from .synth_logs import DEFAULT_SPEEDS, default_truth, synth_logs
 
     out = Path(args.out)
-    io.check_seed(args.seed)
-    truth = io.load_params(args.params) if args.params else default_truth()
+    input_limits.check_seed(args.seed)
+    truth = plant_files.load_params(args.params) if args.params else default_truth()
     if args.payload is not None:
-        io.check_payloads([args.payload], allow_outside=True, field="--payload")
+        input_limits.check_payloads([args.payload], allow_outside=True, field="--payload")
         truth = truth._replace(payload_kg=args.payload)
     outputs.claim("hydroarc synth-logs", out, inputs=(args.params,), files=("truth.json",),
                   patterns=SYNTH_PATTERNS, lock=False)

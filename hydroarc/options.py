@@ -11,8 +11,9 @@ import argparse
 import math
 import sys
 
-from hydroarc_jax import io
+from hydroarc_jax import input_limits
 from hydroarc_jax.controllers.registry import CONTROLLERS
+from hydroarc_jax.errors import InputError
 from hydroarc_jax.params import PAYLOAD_RANGE_KG
 
 #: old spelling -> current spelling (accepted, with a warning).
@@ -106,18 +107,19 @@ def parse_floats(text: str, flag: str) -> list:
     try:
         vals = [float(v) for v in str(text).split(",") if v.strip() != ""]
     except ValueError:
-        raise io.InputError(f"expected comma-separated numbers, got {text!r}", field=flag) from None
+        raise InputError(f"expected comma-separated numbers, got {text!r}", field=flag) from None
     if not vals or not all(math.isfinite(v) for v in vals):
-        raise io.InputError(f"expected finite comma-separated numbers, got {text!r}", field=flag)
+        raise InputError(f"expected finite comma-separated numbers, got {text!r}", field=flag)
     return vals
 
 
 def parse_payloads(text: str, allow_outside: bool, flag: str = "--payloads-kg",
                    prog: str = "hydroarc") -> list:
-    """Check a payload list against the rating (:func:`hydroarc_jax.io.check_payloads`) and
-    warn on stderr about payloads outside it when they are allowed."""
-    vals = io.check_payloads(parse_floats(text, flag), allow_outside, field=flag)
-    outside = io.payloads_outside_rating(vals)
+    """Check a payload list against the rating
+    (:func:`hydroarc_jax.input_limits.check_payloads`) and warn on stderr about payloads
+    outside it when they are allowed."""
+    vals = input_limits.check_payloads(parse_floats(text, flag), allow_outside, field=flag)
+    outside = input_limits.payloads_outside_rating(vals)
     if outside:
         lo, hi = PAYLOAD_RANGE_KG
         print(f"{prog}: warning: payload(s) {outside} kg outside the arm's rated "
@@ -129,8 +131,8 @@ def parse_names(text: str, valid, flag: str) -> list:
     names = [v.strip() for v in str(text).split(",") if v.strip()]
     bad = [n for n in names if n not in valid]
     if not names or bad:
-        raise io.InputError(f"unknown name(s) {bad or [text]}; valid: {', '.join(valid)}",
-                            field=flag)
+        raise InputError(f"unknown name(s) {bad or [text]}; valid: {', '.join(valid)}",
+                         field=flag)
     return names
 
 

@@ -5,7 +5,7 @@ Every command checks each output path *before* any computation (:func:`check_fil
 probe file can be created there), it is not under a regular file, it is not a folder where a
 file is expected (or the reverse), and it is not one of the command's inputs (``hydroarc export
 G.json --out G.json`` would have replaced the gains file). Symbolic links are written through
-(:func:`hydroarc_jax.io.write_atomic`): the target gets the new content, the link stays.
+(:func:`hydroarc_jax.jsonfiles.write_atomic`): the target gets the new content, the link stays.
 Every problem is an :class:`InputError`: exit code 2, nothing written.
 
 :func:`claim` then takes the output folder for the run: it locks the folder (tune, pipeline,
@@ -25,7 +25,6 @@ from __future__ import annotations
 import datetime as _dt
 import errno
 import fnmatch
-import hashlib
 import json
 import os
 import socket
@@ -34,8 +33,8 @@ import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from hydroarc_jax import io
-from hydroarc_jax.io import InputError
+from hydroarc_jax import jsonfiles
+from hydroarc_jax.errors import InputError
 
 LOCK_NAME = ".hydroarc.lock"
 MANIFEST_NAME = "hydroarc-manifest.json"
@@ -304,14 +303,6 @@ def _snapshot(folder: Path, only=None) -> dict | None:
     return out
 
 
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
 def _read_manifest(folder: Path) -> dict:
     p = folder / MANIFEST_NAME
     try:
@@ -394,7 +385,8 @@ class Claim:
             for rel in written:
                 p = self.folder / rel
                 try:
-                    files.append({"path": rel, "bytes": p.stat().st_size, "sha256": _sha256(p)})
+                    files.append({"path": rel, "bytes": p.stat().st_size,
+                                  "sha256": jsonfiles.sha256_file(p)})
                 except OSError:
                     pass
             entry = {"command": self.command, "argv": list(RUN_ARGV), "started": self.started,
@@ -410,7 +402,7 @@ class Claim:
                            "each rerun removes its own files that it did not write again",
                    "runs": runs}
             if self.folder.is_dir():
-                io.write_atomic(self.folder / MANIFEST_NAME, io.dumps(doc))
+                jsonfiles.write_atomic(self.folder / MANIFEST_NAME, jsonfiles.dumps(doc))
             return removed
         finally:
             if self.lock is not None:

@@ -28,7 +28,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Sequence
 
-from hydroarc_jax import io
+from hydroarc_jax import gains_files, input_limits, jsonfiles, params_verdict, plant_files
+from hydroarc_jax.errors import InputError
 from hydroarc_jax.export import export_gains
 
 from .pipeline_config import CONFIG_FILE, PipelineConfig
@@ -79,7 +80,7 @@ def default_init(controller: str) -> str:
     """The default start of ``controller``: its bundled gains file (ARC1: the paper's gains)."""
     from hydroarc_jax.controllers.registry import controller_spec
 
-    return str(io.data_path(controller_spec(controller).default_gains_file))
+    return str(jsonfiles.data_path(controller_spec(controller).default_gains_file))
 
 
 def _gains_arg(value, controller: str, out: Path, name: str):
@@ -88,7 +89,7 @@ def _gains_arg(value, controller: str, out: Path, name: str):
     if value is None or isinstance(value, (str, Path)):
         return None if value is None else str(Path(value).resolve())
     target = out / "inputs" / f"{name}.json"
-    io.save_gains(target, controller, value, provenance={"source": f"in-memory {name}"})
+    gains_files.save_gains(target, controller, value, provenance={"source": f"in-memory {name}"})
     return str(target.resolve())
 
 
@@ -122,34 +123,35 @@ def check_config(cfg: PipelineConfig) -> None:
     from .tune_cmd import parse_horizons
 
     if cfg.controller not in CONTROLLER_NAMES:
-        raise io.InputError(f"unknown controller {cfg.controller!r}; valid: "
-                            f"{', '.join(CONTROLLER_NAMES)}", field=_key("controller"))
+        raise InputError(f"unknown controller {cfg.controller!r}; valid: "
+                         f"{', '.join(CONTROLLER_NAMES)}", field=_key("controller"))
     if cfg.method not in METHODS:
-        raise io.InputError(f"unknown method {cfg.method!r}; valid: {', '.join(METHODS)}",
-                            field=_key("method"))
+        raise InputError(f"unknown method {cfg.method!r}; valid: {', '.join(METHODS)}",
+                         field=_key("method"))
     bad = [f for f in cfg.formats if f not in EXPORT_FORMATS]
     if bad:
-        raise io.InputError(f"unknown export format(s) {bad}; valid: {', '.join(EXPORT_FORMATS)}",
-                            field=_key("formats"))
+        raise InputError(f"unknown export format(s) {bad}; valid: {', '.join(EXPORT_FORMATS)}",
+                         field=_key("formats"))
     for name in ("iterations", "seeds"):
         if getattr(cfg, name) < 1:
-            raise io.InputError(f"must be >= 1, got {getattr(cfg, name)}", field=_key(name))
+            raise InputError(f"must be >= 1, got {getattr(cfg, name)}", field=_key(name))
     if cfg.popsize < 2:
-        raise io.InputError(f"must be >= 2, got {cfg.popsize}", field=_key("popsize"))
+        raise InputError(f"must be >= 2, got {cfg.popsize}", field=_key("popsize"))
     for name in ("sigma0", "horizon_s"):
         v = getattr(cfg, name)
         if not (math.isfinite(v) and v > 0):
-            raise io.InputError(f"must be a finite number > 0, got {v}", field=_key(name))
+            raise InputError(f"must be a finite number > 0, got {v}", field=_key(name))
     unknown = [n for n in cfg.tune if n not in tunable_names(cfg.controller)]
     if unknown or not cfg.tune:
-        raise io.InputError(f"unknown or no gain(s) {unknown} for {cfg.controller}; valid: "
-                            f"{', '.join(tunable_names(cfg.controller))}", field=_key("tune"))
+        raise InputError(f"unknown or no gain(s) {unknown} for {cfg.controller}; valid: "
+                         f"{', '.join(tunable_names(cfg.controller))}", field=_key("tune"))
     parse_horizons(cfg.horizons)
     if cfg.payloads_kg:
-        io.check_payloads(cfg.payloads_kg, cfg.allow_payload_outside, field=_key("payloads_kg"))
+        input_limits.check_payloads(cfg.payloads_kg, cfg.allow_payload_outside,
+                                    field=_key("payloads_kg"))
     for path in (cfg.init, cfg.reference, *cfg.candidates):
         if path is not None:
-            io.load_gains(path, cfg.controller)  # InputError naming the file and field
+            gains_files.load_gains(path, cfg.controller)  # InputError naming the file and field
     AcceptanceSpec.load(cfg.accept)
 
 
@@ -174,7 +176,7 @@ def start_candidates(cfg: PipelineConfig) -> list:
 
     out = [(c, c) for c in cfg.candidates]
     if cfg.schedule_start and "gamma_hold" in cfg.tune:
-        start = io.load_gains(cfg.init, cfg.controller)[1]
+        start = gains_files.load_gains(cfg.init, cfg.controller)[1]
         if float(get_gain(start, "gamma_hold")) >= 1.0:
             out.append((start._replace(gamma_hold=SCHEDULE_GAMMA_HOLD),
                         f"the start with the standstill schedule on (gamma_hold "
@@ -286,7 +288,7 @@ def run_pipeline(logs: Sequence | str | Path | None = None, out_dir: str | Path 
     absolute = lambda p: str(Path(p).resolve())
     cfg = dataclasses.replace(
         cfg, init=absolute(cfg.init or default_init(ctrl)), out=absolute(cfg.out),
-        logs=tuple(map(absolute, cfg.logs or (io.data_dir() / "logs",))),
+        logs=tuple(map(absolute, cfg.logs or (jsonfiles.data_dir() / "logs",))),
         accept=None if cfg.accept is None else absolute(cfg.accept),
         reference=None if cfg.reference is None else absolute(cfg.reference),
         candidates=tuple(map(absolute, cfg.candidates)))
@@ -296,7 +298,7 @@ def run_pipeline(logs: Sequence | str | Path | None = None, out_dir: str | Path 
     spec = AcceptanceSpec.load(cfg.accept)
     if not cfg.payloads_kg:  # the gate's grid, written out so the config says what ran
         cfg = dataclasses.replace(cfg, payloads_kg=tuple(spec.scenarios.payloads_kg))
-    io.write_atomic(out / CONFIG_FILE, cfg.to_toml())
+    jsonfiles.write_atomic(out / CONFIG_FILE, cfg.to_toml())
     logs = [Path(p) for p in cfg.logs]
     timings = {}
 
@@ -312,13 +314,13 @@ def run_pipeline(logs: Sequence | str | Path | None = None, out_dir: str | Path 
     # A failed identification is not tuned on (the same check as `hydroarc tune --params`):
     # stop here with the reasons, unless force.
     try:
-        for w in io.check_params_status(params_file, force=cfg.force):
+        for w in params_verdict.check_params_status(params_file, force=cfg.force):
             _say(log, f"      warning: {w}")
-    except io.FailedParamsError as e:
+    except params_verdict.FailedParamsError as e:
         result = PipelineResult(out_dir=out, params_file=params_file, gains_file=None,
                                 validated=False, timings_s=timings, stopped=str(e), config=cfg)
         result.report = out / "report.md"
-        io.write_atomic(result.report, stopped_markdown(result, ident))
+        jsonfiles.write_atomic(result.report, stopped_markdown(result, ident))
         _say(log, f"stopped before tuning: the identification verdict is 'failed' "
                   f"({'; '.join(ident.reasons) or 'no reasons recorded'}); see "
                   f"{out / 'identify' / 'report.md'} (--force, or run_pipeline(..., force=True), "
@@ -364,7 +366,7 @@ def run_pipeline(logs: Sequence | str | Path | None = None, out_dir: str | Path 
     # 4. tuned against the reference gains, on the identified plant, held-out cases
     t0 = time.perf_counter()
     _say(log, "[4/4] comparing tuned and reference gains on held-out cases")
-    params = io.load_params(params_file)
+    params = plant_files.load_params(params_file)
     ref_gains = res.reference_gains  # what the gate judged against, as the run resolved it
     rows, figures = [], []
     for exp, payload in report_cases:
@@ -386,7 +388,7 @@ def run_pipeline(logs: Sequence | str | Path | None = None, out_dir: str | Path 
                             timings_s=timings, config=cfg)
     result.report = out / "report.md"
     truth = _synthetic_truth(logs)
-    io.write_atomic(result.report, pipeline_markdown(result, ident, res, figures, truth))
+    jsonfiles.write_atomic(result.report, pipeline_markdown(result, ident, res, figures, truth))
     _say(log, f"done: {result.report}")
     return result
 
@@ -412,8 +414,8 @@ def _synthetic_truth(logs) -> dict | None:
         cand = (item if item.is_dir() else item.parent) / "truth.json"
         if cand.is_file():
             try:
-                return io.load_params(cand)._asdict()
-            except io.InputError:
+                return plant_files.load_params(cand)._asdict()
+            except InputError:
                 return None
     return None
 

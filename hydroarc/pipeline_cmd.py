@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from hydroarc_jax.io import InputError
+from hydroarc_jax.errors import InputError
 
 from . import options, outputs
 

@@ -17,7 +17,7 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
-from hydroarc_jax.io import InputError
+from hydroarc_jax.errors import InputError
 
 try:  # Python >= 3.11
     import tomllib as _toml

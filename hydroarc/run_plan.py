@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from hydroarc_jax import io
+from hydroarc_jax import plant_files
 from hydroarc_jax.params import PlantParams
 
 #: Speeds (m/s) of the bundled set, per direction: log-spaced over the issue's 0.01 .. 0.25.
@@ -19,7 +19,7 @@ DEFAULT_SPEEDS = (0.01, 0.02, 0.04, 0.08, 0.15, 0.25)
 def default_truth() -> PlantParams:
     """The synthetic truth: the bundled plant with the identified fields moved off their
     defaults (so a fit that returns its initial values fails the tests) and a 10 kg payload."""
-    base = io.load_params()
+    base = plant_files.load_params()
     return base._replace(kq1=base.kq1 * 1.05, kq2=base.kq2 * 0.96, beta_e=2.3e8, Fc=240.0,
                          Fs=330.0, vs=0.012, b_v=1300.0, payload_kg=10.0)
 

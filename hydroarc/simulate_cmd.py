@@ -6,8 +6,9 @@ import argparse
 import sys
 from pathlib import Path
 
-from hydroarc_jax import io
+from hydroarc_jax import gains_files, input_limits, jsonfiles, params_verdict, plant_files
 from hydroarc_jax.compare import CONTROLLERS, LABELS, PAPER_CASES
+from hydroarc_jax.errors import InputError
 from hydroarc_jax.experiments import EXPERIMENT_NAMES
 
 from . import options, outputs
@@ -87,16 +88,17 @@ def _payload(args, params, prog: str) -> float:
     try:
         return options.parse_payloads(repr(value), args.allow_payload_outside, "payload_kg",
                                       prog)[0]
-    except io.InputError as e:
-        raise io.InputError(e.message, args.params or io.data_path(io.DEFAULT_PARAMS_FILE),
-                            "payload_kg") from None
+    except InputError as e:
+        raise InputError(e.message,
+                         args.params or jsonfiles.data_path(plant_files.DEFAULT_PARAMS_FILE),
+                         "payload_kg") from None
 
 
 def _status_warnings(args, prog: str) -> None:
     """A params file whose identification verdict is not ok is simulated (a simulation is how
     one looks at what a fit got wrong), with its verdict and reasons as a warning."""
     if args.params is not None:
-        for w in io.check_params_status(args.params, force=True):
+        for w in params_verdict.check_params_status(args.params, force=True):
             print(f"{prog}: warning: {w}", file=sys.stderr)
 
 
@@ -105,13 +107,13 @@ def _plant_config(args, prog: str):
     RK4 sub-steps identify selected); a measurement delay there is noted, not simulated."""
     _status_warnings(args, prog)
     if args.params is None:
-        return io.plant_config_from_params(None)
-    model = io.model_block(args.params)
+        return plant_files.plant_config_from_params(None)
+    model = plant_files.model_block(args.params)
     if model.get("delay_samples"):
         print(f"{prog}: note: {args.params} records a measurement delay of "
               f"{model['delay_samples']} sample(s) (model.delay_samples): a property of the "
               "logger, not simulated", file=sys.stderr)
-    return io.plant_config_from_params(args.params)
+    return plant_files.plant_config_from_params(args.params)
 
 
 def diverged_message(prog: str, s: dict) -> str:
@@ -124,12 +126,12 @@ def diverged_message(prog: str, s: dict) -> str:
 def cmd_simulate(args) -> int:
     # Validate every input, and the output folder, before any computation.
     prog = "hydroarc simulate"
-    io.check_seed(args.seed)
-    duration = io.check_duration(args.duration)
-    params = io.load_params(args.params)
+    input_limits.check_seed(args.seed)
+    duration = input_limits.check_duration(args.duration)
+    params = plant_files.load_params(args.params)
     config = _plant_config(args, prog)
     payload = _payload(args, params, prog)
-    gains = io.load_gains(args.gains, args.controller)[1] if args.gains else None
+    gains = gains_files.load_gains(args.gains, args.controller)[1] if args.gains else None
     outputs.claim(prog, args.out, inputs=(args.params, args.gains), files=SIMULATE_FILES,
                   lock=False)
     from hydroarc_jax.plots import save_figure, series_to_csv, tracking_figure
@@ -137,13 +139,15 @@ def cmd_simulate(args) -> int:
 
     res = simulate(args.controller, args.experiment, payload, params=params,
                    gains=gains, seed=args.seed, duration=duration, config=config)
-    res.summary["params_file"] = str(args.params or io.data_path(io.DEFAULT_PARAMS_FILE))
-    res.summary["gains_file"] = str(args.gains or io.data_path(io.DEFAULT_GAINS_FILES[args.controller]))
+    res.summary["params_file"] = str(
+        args.params or jsonfiles.data_path(plant_files.DEFAULT_PARAMS_FILE))
+    res.summary["gains_file"] = str(
+        args.gains or jsonfiles.data_path(gains_files.DEFAULT_GAINS_FILES[args.controller]))
     out = Path(args.out)
     title = f"{args.controller}, {args.experiment}, payload {payload:g} kg"
     save_figure(tracking_figure({args.controller: res.series}, title), out / "tracking.png")
-    io.write_atomic(out / "rollout.csv", series_to_csv(res.series))
-    io.write_atomic(out / "summary.json", io.dumps(res.summary))
+    jsonfiles.write_atomic(out / "rollout.csv", series_to_csv(res.series))
+    jsonfiles.write_atomic(out / "summary.json", jsonfiles.dumps(res.summary))
     s = res.summary
     print(f"{title}: max error {s['max_error_m']*1e3:.3f} mm, RMS {s['rms_error_m']*1e3:.3f} mm, "
           f"max |u| {s['max_abs_u_V']:.2f} V -> {out}/")
@@ -156,11 +160,11 @@ def cmd_simulate(args) -> int:
 
 def cmd_compare(args) -> int:
     prog = "hydroarc compare"
-    io.check_seed(args.seed)
-    args.duration = io.check_duration(args.duration)
-    params = io.load_params(args.params)
+    input_limits.check_seed(args.seed)
+    args.duration = input_limits.check_duration(args.duration)
+    params = plant_files.load_params(args.params)
     _status_warnings(args, prog)
-    order = io.model_block(args.params).get("valve_order", 1) if args.params else 1
+    order = plant_files.model_block(args.params).get("valve_order", 1) if args.params else 1
     if order != 1:
         print(f"{prog}: warning: {args.params} asks for a valve of order {order} "
               "(model.valve_order); compare simulates the first-order valve at the file's "
@@ -174,13 +178,13 @@ def cmd_compare(args) -> int:
                                                           "--controllers")))
     gains = {}
     if args.arc_gains:
-        g = io.load_gains(args.arc_gains, "arc1")[1]
+        g = gains_files.load_gains(args.arc_gains, "arc1")[1]
         gains["arc1"] = gains["arc2"] = g
     if args.arc1v_gains:
-        g = io.load_gains(args.arc1v_gains, "arc1v")[1]
+        g = gains_files.load_gains(args.arc1v_gains, "arc1v")[1]
         gains["arc1v"] = gains["arc2v"] = g
     if args.pid_gains:
-        gains["pid"] = io.load_gains(args.pid_gains, "pid")[1]
+        gains["pid"] = gains_files.load_gains(args.pid_gains, "pid")[1]
     outputs.claim(prog, args.out,
                   inputs=(args.params, args.arc_gains, args.arc1v_gains, args.pid_gains),
                   files=COMPARE_FILES, patterns=COMPARE_PATTERNS, lock=False)
@@ -213,8 +217,8 @@ def cmd_compare(args) -> int:
         parts.append("PID+FF: " + (args.pid_gains or
                                    "the classical procedure of controllers/pid.py"))
     note = "Gains: " + "; ".join(parts) + "."
-    io.write_atomic(out / "comparison.md", comparison_markdown(records, note, params))
-    io.write_atomic(out / "comparison.json", io.dumps(records))
+    jsonfiles.write_atomic(out / "comparison.md", comparison_markdown(records, note, params))
+    jsonfiles.write_atomic(out / "comparison.json", jsonfiles.dumps(records))
     for r in records:
         print(f"  {r['experiment']:9s} {r['payload_kg']:4g} kg {LABELS.get(r['controller'], r['controller']):7s}"
               f" max error {r['max_error_m'] * 1e3:7.3f} mm, RMS {r['rms_error_m'] * 1e3:6.3f} mm")

@@ -9,8 +9,9 @@ import sys
 
 import numpy as np
 
-from hydroarc_jax import io, limits
+from hydroarc_jax import gains_files, input_limits, plant_files
 from hydroarc_jax.controllers.registry import gain_names, gain_specs
+from hydroarc_jax.errors import InputError
 from hydroarc_jax.experiments import EXPERIMENT_NAMES
 from tuning import sweep_spec as sw
 
@@ -92,12 +93,12 @@ def _parse(args):
         _check_count_text(text)
         name, axis = sw.parse_grid_spec(text, ctrl)
         if name in grid:
-            raise io.InputError(f"{name} given twice", field=f"--grid {text}")
+            raise InputError(f"{name} given twice", field=f"--grid {text}")
         grid[name] = axis
     for text in args.fixed:
         name, v = sw.parse_fixed_spec(text, ctrl)
         if name in fixed:
-            raise io.InputError(f"{name} given twice", field=f"--fixed {text}")
+            raise InputError(f"{name} given twice", field=f"--fixed {text}")
         fixed[name] = v
     sw.check_grid(ctrl, grid, fixed)
     payloads = options.parse_payloads(args.payloads_kg, args.allow_payload_outside,
@@ -105,18 +106,19 @@ def _parse(args):
     experiments = sw.check_experiments([e.strip() for e in args.experiments.split(",")
                                         if e.strip()])
     sw.check_rank_by(args.rank_by, experiments)
-    io.check_count(args.seeds, "--seeds", limits.MAX_SEEDS, reason="noise seeds per scenario")
-    args.duration = io.check_duration(args.duration)
-    io.check_count(args.chunk_size, "--chunk-size", limits.MAX_CHUNK_SIZE,
-                   reason="memory grows with it")
+    input_limits.check_count(args.seeds, "--seeds", input_limits.MAX_SEEDS,
+                             reason="noise seeds per scenario")
+    args.duration = input_limits.check_duration(args.duration)
+    input_limits.check_count(args.chunk_size, "--chunk-size", input_limits.MAX_CHUNK_SIZE,
+                             reason="memory grows with it")
     points = math.prod(len(a) for a in grid.values())
-    io.check_count(points, "--grid", limits.MAX_GRID_POINTS,
-                   reason="points of the grid, the product of the COUNTs; split the sweep")
+    input_limits.check_count(points, "--grid", input_limits.MAX_GRID_POINTS,
+                             reason="points of the grid, the product of the COUNTs; split the sweep")
     rollouts = points * len(payloads) * len(experiments) * args.seeds
-    io.check_count(rollouts, "--grid", limits.MAX_SWEEP_ROLLOUTS,
-                   reason="rollouts: points x payloads x experiments x seeds")
-    params = io.load_params(args.params)
-    base = io.load_gains(args.gains, ctrl)[1] if args.gains else None
+    input_limits.check_count(rollouts, "--grid", input_limits.MAX_SWEEP_ROLLOUTS,
+                             reason="rollouts: points x payloads x experiments x seeds")
+    params = plant_files.load_params(args.params)
+    base = gains_files.load_gains(args.gains, ctrl)[1] if args.gains else None
     out = outputs.check_folder(args.out, inputs=(args.params, args.gains), files=SWEEP_FILES)
     return grid, fixed, payloads, experiments, params, base, out
 
@@ -129,9 +131,9 @@ SWEEP_PATTERNS = ("heatmap_*.png", "sweep_*.png")
 def _check_count_text(text: str) -> None:
     """The COUNT of NAME=START:STOP:COUNT within the limit, before numpy allocates it."""
     count = text.rpartition(":")[2].strip()
-    if count.isdigit() and int(count) > limits.MAX_GRID_POINTS:
-        raise io.InputError(f"count {count} is more than {limits.MAX_GRID_POINTS} (the limit "
-                            f"of grid points of one sweep)", field=f"--grid {text}")
+    if count.isdigit() and int(count) > input_limits.MAX_GRID_POINTS:
+        raise InputError(f"count {count} is more than {input_limits.MAX_GRID_POINTS} (the limit "
+                         f"of grid points of one sweep)", field=f"--grid {text}")
 
 
 def _divergence_summary(res) -> str:

@@ -16,7 +16,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from hydroarc_jax import io, plant, sensors
+from hydroarc_jax import gains_files, jsonfiles, plant, plant_files, sensors
 from hydroarc_jax.controllers import make_controller
 from hydroarc_jax.params import PlantParams, SensorParams
 from hydroarc_jax.plant import PlantConfig
@@ -45,8 +45,8 @@ def simulate_runs(truth: PlantParams, runs, seed: int = 0, controller: str = "ar
     The controller is designed on ``model`` (default: the bundled plant, not the truth: the
     user's controller does not know the parameters that are about to be identified).
     """
-    model = model if model is not None else io.load_params()
-    gains = gains if gains is not None else io.load_gains(None, controller)[1]
+    model = model if model is not None else plant_files.load_params()
+    gains = gains if gains is not None else gains_files.load_gains(None, controller)[1]
     ctrl = make_controller(controller, gains.as_arrays(), model._replace(payload_kg=truth.payload_kg), Ts)
     n = int(round(max(r.duration for r in runs) / Ts))
     t = np.arange(n) * Ts
@@ -110,8 +110,8 @@ def synth_logs(out_dir=None, seed: int = 0, truth: PlantParams | None = None,
                         "speeds_mps": list(speeds), "noise": bool(noise)},
         )
         for p, text in texts.items():
-            io.write_atomic(p, text)
-        io.save_params(out / "truth.json", truth, **truth_doc)
+            jsonfiles.write_atomic(p, text)
+        plant_files.save_params(out / "truth.json", truth, **truth_doc)
         for lg in logs:
             lg.path = str(out / lg.path)
     return logs

@@ -8,8 +8,8 @@ import math
 import sys
 from pathlib import Path
 
+from hydroarc_jax.errors import InputError
 from hydroarc_jax.experiments import EXPERIMENT_NAMES
-from hydroarc_jax.io import InputError
 from hydroarc_jax.params import perturbable_fields
 from tuning.config import (CHECKPOINT_FILE, DEFAULT_TRAIN_EXPERIMENTS, DEFAULT_TRAIN_PAYLOADS_KG,
                            HELDOUT_PAYLOADS_KG, METHODS, CheckpointConfig, OptimiserConfig,
@@ -235,18 +235,18 @@ def run(args) -> int:
     if not args.resume and ckpt.exists():
         raise InputError("holds a checkpoint of an earlier run: pass --resume to continue it, "
                          "or choose another --out", path=ckpt)
-    from hydroarc_jax import io
+    from hydroarc_jax import gains_files, params_verdict, plant_files
 
     if args.params is not None:
-        io.load_params(args.params)  # raises InputError naming the file and field
+        plant_files.load_params(args.params)  # raises InputError naming the file and field
         # A failed identification verdict is refused (exit 2) unless --force.
-        for w in io.check_params_status(args.params, force=args.force):
+        for w in params_verdict.check_params_status(args.params, force=args.force):
             print(f"hydroarc tune: warning: {w}", file=sys.stderr)
-        io.model_block(args.params)  # the valve order etc. the truth plant is built with
+        plant_files.model_block(args.params)  # the valve order etc. the truth plant is built with
     if args.init is not None:
-        io.load_gains(args.init, controller)
+        gains_files.load_gains(args.init, controller)
     if args.reference is not None:
-        io.load_gains(args.reference, controller)
+        gains_files.load_gains(args.reference, controller)
     spec = None
     from tuning.acceptance import AcceptanceSpec
 

@@ -23,8 +23,11 @@ __version__ = "0.1.0"
 
 #: Public name -> the submodule that defines it.
 _PUBLIC = {"ArcGains": "params", "PidGains": "params", "PlantParams": "params",
-           "SensorParams": "params", "design_model": "params", "PlantConfig": "plant"}
-__all__ = ["ArcGains", "PidGains", "PlantParams", "SensorParams", "PlantConfig", "design_model"]
+           "SensorParams": "params", "design_model": "params", "PlantConfig": "plant",
+           "InputError": "errors", "load_params": "plant_files", "save_params": "plant_files",
+           "load_gains": "gains_files", "save_gains": "gains_files"}
+__all__ = ["ArcGains", "PidGains", "PlantParams", "SensorParams", "PlantConfig", "design_model",
+           "InputError", "load_params", "save_params", "load_gains", "save_gains"]
 
 __getattr__, __dir__ = _lazy_exports(__name__, _PUBLIC, submodules=True)
 

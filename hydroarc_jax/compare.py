@@ -124,11 +124,11 @@ def _ordering(vals: dict) -> str:
 def comparison_markdown(records, gains_note: str = "", params=None) -> str:
     """Our numbers beside the paper's statements, per experiment. ``params`` is the plant
     the records were simulated on (None: the bundled one), described from its values."""
-    from . import io
+    from . import plant_files
     from .plant import PlantConfig
     from .simulate import describe_setup
 
-    params = params if params is not None else io.load_params()
+    params = params if params is not None else plant_files.load_params()
     ctrls = _controllers(records)
     names = [LABELS.get(c, c) for c in ctrls]
     title = ", ".join(names[:-1]) + " and " + names[-1] if len(names) > 1 else names[0]

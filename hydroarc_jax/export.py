@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import csv
 import datetime as _dt
-import hashlib
 import io as _stdio
 import json
 import math
@@ -39,9 +38,10 @@ from typing import NamedTuple
 
 import numpy as np
 
-from . import __version__, io
+from . import __version__, gains_files, jsonfiles, plant_files
 from .controllers.registry import CONTROLLER_NAMES, gain_specs, is_arc
 from .controllers.scaling import SC3, SC4, scaled_model
+from .errors import InputError
 from .reference import discretize, filter_matrices
 
 EXPORT_FORMAT = "hydroarc.export"
@@ -86,10 +86,6 @@ _PLANT = (
 
 # -- reading -----------------------------------------------------------------------------
 
-def _sha256(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
-
-
 def _peek_controller(path: Path) -> str:
     """The controller named in a gains file (load_gains then checks the whole file)."""
     try:
@@ -110,7 +106,7 @@ def _resolve_params_file(ref: str, gains_path: Path) -> Path:
 def _validated_flag(doc: dict, path) -> bool:
     v = doc.get("validated", False)  # missing: not validated (the bundled paper gains)
     if not isinstance(v, bool):
-        raise io.InputError(f"expected true or false, got {v!r}", path, "validated")
+        raise InputError(f"expected true or false, got {v!r}", path, "validated")
     return v
 
 
@@ -124,8 +120,8 @@ def _acceptance_failures(doc: dict, path):
         return None
     passed = acc["passed"]
     if not isinstance(passed, bool):
-        raise io.InputError(f"expected true or false, got {passed!r}", path,
-                            "validation.acceptance.passed")
+        raise InputError(f"expected true or false, got {passed!r}", path,
+                         "validation.acceptance.passed")
     if passed:
         return None
     failed = acc.get("failed")
@@ -148,30 +144,30 @@ def _plant_source(doc: dict, gains_path: Path, params_path):
     """
     if params_path is not None:
         p = Path(params_path)
-        return io.load_params(p), str(p), _sha256(p) if p.is_file() else None
+        return plant_files.load_params(p), str(p), jsonfiles.sha256_file(p) if p.is_file() else None
     prov = doc.get("provenance") or {}
     prov = prov if isinstance(prov, dict) else {}
     ref = prov.get("params_file")
     recorded = _recorded_sha(prov)
     if ref is not None and not isinstance(ref, str):
-        raise io.InputError(f"expected a file name, got {ref!r}", gains_path,
-                            "provenance.params_file")
+        raise InputError(f"expected a file name, got {ref!r}", gains_path,
+                         "provenance.params_file")
     if not ref or ref.strip().lower().startswith("bundled"):
-        p, params, src = io.data_path(io.DEFAULT_PARAMS_FILE), io.load_params(None), \
-            "bundled defaults (data/plant_params.json)"
+        p, params = jsonfiles.data_path(plant_files.DEFAULT_PARAMS_FILE), plant_files.load_params()
+        src = "bundled defaults (data/plant_params.json)"
     else:
         p = _resolve_params_file(ref, gains_path)
         if not p.is_file():
-            raise io.InputError(f"names the parameter file {ref!r}, which is not found (looked "
-                                f"in the current folder and beside the gains file); pass "
-                                f"--params", gains_path, "provenance.params_file")
-        params, src = io.load_params(p), str(p)
-    digest = _sha256(p)
+            raise InputError(f"names the parameter file {ref!r}, which is not found (looked "
+                             f"in the current folder and beside the gains file); pass "
+                             f"--params", gains_path, "provenance.params_file")
+        params, src = plant_files.load_params(p), str(p)
+    digest = jsonfiles.sha256_file(p)
     if recorded is not None and recorded != digest:
-        raise io.InputError(f"the parameter file {str(p)!r} changed since the gains were tuned "
-                            f"(its sha256 differs from the recorded one); pass --params to "
-                            f"export against a file explicitly", gains_path,
-                            "provenance.params_sha256")
+        raise InputError(f"the parameter file {str(p)!r} changed since the gains were tuned "
+                         f"(its sha256 differs from the recorded one); pass --params to "
+                         f"export against a file explicitly", gains_path,
+                         "provenance.params_sha256")
     return params, src, digest
 
 
@@ -231,7 +227,7 @@ def judged_period(doc: dict):
 def _check_period(Ts, path, fieldname):
     if isinstance(Ts, bool) or not isinstance(Ts, (int, float)) or not (
             math.isfinite(Ts) and Ts > 0):
-        raise io.InputError(f"Ts must be a number of seconds > 0, got {Ts!r}", path, fieldname)
+        raise InputError(f"Ts must be a number of seconds > 0, got {Ts!r}", path, fieldname)
 
 
 def load_for_export(gains_path, params_path=None, Ts: float | None = None,
@@ -248,25 +244,25 @@ def load_for_export(gains_path, params_path=None, Ts: float | None = None,
     validated unless ``force``.
     """
     gains_path = Path(gains_path)
-    controller, gains, doc = io.load_gains(gains_path, _peek_controller(gains_path))
+    controller, gains, doc = gains_files.load_gains(gains_path, _peek_controller(gains_path))
     validated = _validated_flag(doc, gains_path)
     if not validated and not force:
         why = ("has no 'validated' flag (for example the bundled paper gains)"
                if "validated" not in doc else "is marked \"validated\": false")
-        raise io.InputError(f"refusing to export: the gains file {why}; gains that have not "
-                            f"passed the validation gate ('hydroarc tune') must not reach a "
-                            f"target unnoticed. Pass --force to export them anyway",
-                            gains_path, "validated")
+        raise InputError(f"refusing to export: the gains file {why}; gains that have not "
+                         f"passed the validation gate ('hydroarc tune') must not reach a "
+                         f"target unnoticed. Pass --force to export them anyway",
+                         gains_path, "validated")
     failed = _acceptance_failures(doc, gains_path)
     if failed is not None:
         validated = False  # a file that says validated but carries a failed acceptance
         if not force:
             shown = "; ".join(failed[:3]) + (f"; ... ({len(failed)} failed)" if len(failed) > 3
                                              else "")
-            raise io.InputError(f"refusing to export: the gains failed their acceptance "
-                                f"check ({shown or 'see validation.acceptance'}). Pass --force "
-                                f"to export them anyway", gains_path,
-                                "validation.acceptance.passed")
+            raise InputError(f"refusing to export: the gains failed their acceptance "
+                             f"check ({shown or 'see validation.acceptance'}). Pass --force "
+                             f"to export them anyway", gains_path,
+                             "validation.acceptance.passed")
     prov = doc.get("provenance") or {}
     judged, judged_field = judged_period(doc)
     if judged is not None:
@@ -277,15 +273,15 @@ def load_for_export(gains_path, params_path=None, Ts: float | None = None,
     ts_forced = False
     if judged is not None and float(Ts) != float(judged):
         if not force:
-            raise io.InputError(f"refusing to export for Ts = {float(Ts)!r} s: these gains were "
-                                f"tuned and judged at Ts = {float(judged)!r} s, and a period "
-                                f"nobody checked is not validated. Export at the judged period "
-                                f"(leave --ts out), re-tune at the new one, or pass --force "
-                                f"(the export is then marked not validated)", gains_path,
-                                judged_field)
+            raise InputError(f"refusing to export for Ts = {float(Ts)!r} s: these gains were "
+                             f"tuned and judged at Ts = {float(judged)!r} s, and a period "
+                             f"nobody checked is not validated. Export at the judged period "
+                             f"(leave --ts out), re-tune at the new one, or pass --force "
+                             f"(the export is then marked not validated)", gains_path,
+                             judged_field)
         validated, ts_forced = False, True
     params, params_src, params_sha = _plant_source(doc, gains_path, params_path)
-    source = {"gains_file": str(gains_path), "gains_sha256": _sha256(gains_path),
+    source = {"gains_file": str(gains_path), "gains_sha256": jsonfiles.sha256_file(gains_path),
               "params_source": params_src, "params_sha256": params_sha,
               "Ts_judged": None if judged is None else float(judged)}
     if ts_forced:
@@ -316,12 +312,12 @@ def export_entries(controller: str, gains, params, *, Ts: float = DEFAULT_TS,
     ``validation`` its report, ``source`` where the gains and the plant came from.
     """
     if not validated and not force:
-        raise io.InputError("refusing to export gains that have not passed the validation "
-                            "gate; pass force=True (--force) to export them anyway",
-                            field="validated")
+        raise InputError("refusing to export gains that have not passed the validation "
+                         "gate; pass force=True (--force) to export them anyway",
+                         field="validated")
     if isinstance(Ts, bool) or not isinstance(Ts, (int, float)) or not (
             math.isfinite(Ts) and Ts > 0):
-        raise io.InputError(f"Ts must be a number of seconds > 0, got {Ts!r}", field="Ts_s")
+        raise InputError(f"Ts must be a number of seconds > 0, got {Ts!r}", field="Ts_s")
     Ts = float(Ts)
     prov = provenance if provenance is not None else {}
 
@@ -411,7 +407,7 @@ def to_json(entries) -> str:
     doc["units"] = units
     doc["descriptions"] = desc
     # Python's json writes repr floats: exact round trip.
-    return json.dumps(io.to_jsonable(doc), indent=2, allow_nan=False) + "\n"
+    return json.dumps(jsonfiles.to_jsonable(doc), indent=2, allow_nan=False) + "\n"
 
 
 _BARE_KEY = re.compile(r"^[A-Za-z0-9_-]+$")
@@ -599,7 +595,7 @@ def to_csv(entries) -> str:
         if e.section in ("provenance", "validation"):
             for key, v in _flatten("", e.value, []):
                 if isinstance(v, (list, tuple)):
-                    v = json.dumps(io.to_jsonable(v))
+                    v = json.dumps(jsonfiles.to_jsonable(v))
                 w.writerow([e.section, key, "", cell(v), "", ""])
             continue
         v = e.value
@@ -622,8 +618,8 @@ def render(entries, fmt: str) -> str:
     try:
         return RENDERERS[fmt](entries)
     except KeyError:
-        raise io.InputError(f"unknown format {fmt!r}; valid: {', '.join(FORMATS)}",
-                            field="--format") from None
+        raise InputError(f"unknown format {fmt!r}; valid: {', '.join(FORMATS)}",
+                         field="--format") from None
 
 
 def export_gains(gains_path, fmt: str, out=None, params_path=None, Ts: float | None = None,
@@ -634,12 +630,12 @@ def export_gains(gains_path, fmt: str, out=None, params_path=None, Ts: float | N
     refused export leaves ``out`` as it was.
     """
     if fmt not in FORMATS:
-        raise io.InputError(f"unknown format {fmt!r}; valid: {', '.join(FORMATS)}",
-                            field="--format")
+        raise InputError(f"unknown format {fmt!r}; valid: {', '.join(FORMATS)}",
+                         field="--format")
     text = render(build_export(gains_path, params_path, Ts, force), fmt)
     if out is not None:
         out = Path(out)
         if out.is_dir():
-            raise io.InputError("is a folder; give a file name", path=out)
-        io.write_atomic(out, text)
+            raise InputError("is a folder; give a file name", path=out)
+        jsonfiles.write_atomic(out, text)
     return text

@@ -15,7 +15,8 @@ from __future__ import annotations
 from typing import NamedTuple, Sequence
 
 # No JAX import here: the parameter pytrees are plain NamedTuples, so the layers that only
-# read, check or export parameters (io, export, the CLI's parsers) run without importing JAX.
+# read, check or export parameters (the files layer, export, the CLI's parsers) run without
+# importing JAX.
 # ``as_arrays`` imports jax.numpy when it is called.
 
 #: A length-6 vector (a tuple in the defaults, a JAX array after ``as_arrays``).

@@ -10,7 +10,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from .io import write_atomic  # noqa: E402
+from .jsonfiles import write_atomic  # noqa: E402
 
 
 def save_figure(fig, path) -> None:

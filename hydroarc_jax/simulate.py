@@ -16,7 +16,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import io, plant, sensors
+from . import gains_files, plant, plant_files, sensors
 from .controllers import make_controller
 from .experiments import get_experiment
 from .params import PlantParams, SensorParams
@@ -96,13 +96,13 @@ def describe_setup(params: PlantParams, config: PlantConfig = PlantConfig(),
 
 
 def default_gains(controller: str):
-    return io.load_gains(None, controller)[1]
+    return gains_files.load_gains(None, controller)[1]
 
 
 def build(controller: str, experiment: str, params: PlantParams | None = None, gains=None,
           Ts: float = 1e-3, duration: float | None = None):
     """(controller object, initial state, x_ref) for an experiment."""
-    params = params if params is not None else io.load_params()
+    params = params if params is not None else plant_files.load_params()
     gains = gains if gains is not None else default_gains(controller)
     exp = get_experiment(experiment)
     ctrl = make_controller(controller, gains.as_arrays(), params, Ts=Ts)
@@ -119,10 +119,10 @@ def simulate(controller: str = "arc1", experiment: str = "slow-p2p", payload_kg:
     summary, the time series and the metrics. ``params`` defaults to the bundled plant, the
     gains to the bundled default of ``controller``. ``config`` is the truth plant's structure
     (valve order, RK4 sub-steps); for a params.json written by identify use
-    ``io.plant_config_from_params(path)`` (its ``model`` block: a second-order valve when the
-    identification selected one). The summary records ``valve_order``, ``n_substeps`` and
+    ``plant_files.plant_config_from_params(path)`` (its ``model`` block: a second-order valve
+    when the identification selected one). The summary records ``valve_order``, ``n_substeps`` and
     ``truth_plant`` (:func:`describe_setup`)."""
-    params = params if params is not None else io.load_params()
+    params = params if params is not None else plant_files.load_params()
     ctrl, s0, x_ref = build(controller, experiment, params, gains, Ts, duration)
     noise = sensors.make_noise(jax.random.PRNGKey(seed), x_ref.shape[0])
     truth = params._replace(payload_kg=float(payload_kg))
@@ -146,7 +146,7 @@ def batch_metrics(controller: str, experiment: str, payloads_kg, seeds,
                   Ts: float = 1e-3) -> Metrics:
     """Metrics over the outer product payloads x seeds (shape (P, S) per field): the
     scenario batch of :mod:`hydroarc_jax.scenarios`, vmapped."""
-    params = params if params is not None else io.load_params()
+    params = params if params is not None else plant_files.load_params()
     gains = gains if gains is not None else default_gains(controller)
     batch, _ = make_batch(params, [experiment], payloads_kg, seeds, horizon_s=duration, Ts=Ts)
     m = _batch_metrics(controller, gains.as_arrays(), params, batch, sensor_params,

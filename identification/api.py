@@ -5,7 +5,7 @@
     res = identify(["data/logs"], IdentifyConfig(segment_s=0.5, fix={"vs": 0.012}))
     res.status, res.reasons                      # "ok" | "warning" | "failed", and why
     res.params.beta_e, res.std_errors["beta_e"], res.intervals["beta_e"]
-    res.save("params.json")                      # loads with hydroarc_jax.io.load_params
+    res.save("params.json")                      # loads with hydroarc_jax.plant_files.load_params
     res.write_report("report/")
 
 Pipeline: load and validate every file (the first problem raises, nothing is computed) ->
@@ -20,7 +20,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import datetime
-import hashlib
+import functools
 import json
 import math
 from dataclasses import dataclass, field
@@ -29,8 +29,8 @@ from typing import Callable, Mapping, Sequence
 
 import numpy as np
 
-from hydroarc_jax import io
-from hydroarc_jax.io import InputError
+from hydroarc_jax import jsonfiles, plant_files
+from hydroarc_jax.errors import InputError
 from hydroarc_jax.params import PlantParams
 from hydroarc_jax.plant import PlantConfig
 
@@ -221,34 +221,19 @@ class IdentificationResult:
     def save(self, path) -> None:
         """Write params.json (atomic): the full parameter set, std_errors, the verdict
         (``status``, ``reasons``), fit, provenance."""
-        io.save_params(path, self.params, std_errors=self.std_errors, status=self.status,
-                       model=_finite(self.fit.get("model", {})),
-                       reasons=list(self.reasons), intervals_95=_finite(self.intervals),
-                       held=_finite(self.held), conditional_on=list(self.conditional_on),
-                       fit=_finite(self.fit), provenance=_finite(self.provenance))
+        # strict JSON: an interval or a fit statistic that is not finite becomes null
+        clean = functools.partial(jsonfiles.to_jsonable, nonfinite_as_null=True)
+        plant_files.save_params(path, self.params, std_errors=self.std_errors, status=self.status,
+                                model=clean(self.fit.get("model", {})),
+                                reasons=list(self.reasons), intervals_95=clean(self.intervals),
+                                held=clean(self.held), conditional_on=list(self.conditional_on),
+                                fit=clean(self.fit), provenance=clean(self.provenance))
 
     def write_report(self, out_dir) -> Path:
         """report.md and its figures in ``out_dir``; returns the report path."""
         from .report import write_report
 
         return write_report(self, out_dir)
-
-
-def _finite(obj):
-    """JSON-safe copy: non-finite floats become None (the file never holds NaN or inf)."""
-    if isinstance(obj, dict):
-        return {k: _finite(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_finite(v) for v in obj]
-    if isinstance(obj, (float, np.floating)):
-        return float(obj) if math.isfinite(obj) else None
-    if isinstance(obj, np.integer):
-        return int(obj)
-    if isinstance(obj, np.bool_):
-        return bool(obj)
-    if isinstance(obj, np.ndarray):
-        return _finite(obj.tolist())
-    return obj
 
 
 def parse_fixes(items) -> dict:
@@ -284,10 +269,10 @@ def parse_fixes(items) -> dict:
 
 def _resolve_init(init) -> PlantParams:
     if init is None:
-        return io.load_params()
+        return plant_files.load_params()
     if isinstance(init, PlantParams):
         return init
-    return io.load_params(init)
+    return plant_files.load_params(init)
 
 
 def _init_std_errors(init) -> dict:
@@ -341,7 +326,7 @@ def _load(paths, params, columns, options) -> list[Log]:
 
 def _sha256(path) -> str | None:
     try:
-        return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+        return jsonfiles.sha256_file(path)
     except OSError:
         return None
 
@@ -440,7 +425,7 @@ def identify(paths: Sequence | str | Path, config: IdentifyConfig | None = None,
     fixed = cfg.fixed
     base = _resolve_init(init)
     if fixed:
-        base = io.params_from_dict({**base._asdict(), **fixed}, "--fix")
+        base = plant_files.params_from_dict({**base._asdict(), **fixed}, "--fix")
     logs = _load(paths, base, cfg.column_map, cfg.load_options)
     val_logs = _load(validate, base, cfg.column_map, cfg.load_options) if validate else []
     warnings: list[str] = []
@@ -741,7 +726,8 @@ def _sane_start(static_params: PlantParams, base: PlantParams, fixed, warnings,
 def _check_context(lg: Log, ctx: dict, base: PlantParams) -> None:
     """A log's payload and supply must make a valid plant (checked before any fit)."""
     try:
-        io.params_from_dict({**base._asdict(), **{k: float(v) for k, v in ctx.items()}}, lg.path)
+        plant_files.params_from_dict(
+            {**base._asdict(), **{k: float(v) for k, v in ctx.items()}}, lg.path)
     except InputError as e:
         raise InputError(f"the run's metadata or pressure columns give an impossible plant: {e}",
                          lg.path) from None
@@ -1053,7 +1039,8 @@ def _physical(params: PlantParams, fallback: PlantParams, warnings, reasons) -> 
         if not math.isfinite(float(v)):
             warnings.append(f"{k} is not finite; kept {getattr(fallback, k)}")
             vals[k] = float(getattr(fallback, k))
-    return io.params_from_dict({k: float(v) for k, v in vals.items()}, "identified parameters")
+    return plant_files.params_from_dict({k: float(v) for k, v in vals.items()},
+                                        "identified parameters")
 
 
 def _static_record(st: StaticResult | None) -> dict | None:

@@ -18,7 +18,7 @@ header and the first data row), decimal commas (with ``;`` or tab), a units row 
 header (``s;mm;bar`` or ``[s];[mm];[bar]``), units in the column map (``pos_mm=x[mm]``), a
 UTF-8 byte order mark, quoted fields, ``\\r\\n`` line ends and comment lines of any length.
 
-Every problem is an :class:`~hydroarc_jax.io.InputError` naming the file, the line and the
+Every problem is an :class:`~hydroarc_jax.errors.InputError` naming the file, the line and the
 column, raised before anything is computed, so a bad file in a batch stops the whole batch
 and nothing is written. That includes the unit slips that would otherwise come back as a
 confident fit (positions in mm under a metre column, pressures in bar under a pascal one,
@@ -46,7 +46,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hydroarc_jax.io import InputError
+from hydroarc_jax.errors import InputError
 from hydroarc_jax.params import PlantParams
 
 from . import units as U

@@ -16,7 +16,7 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from hydroarc_jax import io
+from hydroarc_jax import jsonfiles
 
 from .static_fit import friction_model
 
@@ -289,5 +289,5 @@ def write_report(res, out_dir) -> Path:
             captions[f] = f"Held-out: {lg.name}"
     files["report.md"] = report_markdown(res, captions)
     for name, data in files.items():
-        io.write_atomic(out_dir / name, data)
+        jsonfiles.write_atomic(out_dir / name, data)
     return out_dir / "report.md"

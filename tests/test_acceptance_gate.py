@@ -9,7 +9,8 @@ import json
 
 import pytest
 
-from hydroarc_jax import io
+from hydroarc_jax import gains_files
+from hydroarc_jax.errors import InputError
 from hydroarc_jax.export import load_for_export
 from hydroarc_jax.params import ArcGains
 from tuning.validate import validate
@@ -88,14 +89,14 @@ def test_a_chatter_doubling_set_fails_on_chatter(reports):
 def test_export_refuses_gains_whose_acceptance_failed(reports, tmp_path):
     rep = reports["demo"]
     path = tmp_path / "gains.json"
-    io.save_gains(path, "arc1", DEMO, validated=rep.validated, validation=rep.to_dict())
-    with pytest.raises(io.InputError, match="validated"):
+    gains_files.save_gains(path, "arc1", DEMO, validated=rep.validated, validation=rep.to_dict())
+    with pytest.raises(InputError, match="validated"):
         load_for_export(path)
     # a file claiming "validated": true beside a failed acceptance block is refused too
     doc = json.loads(path.read_text())
     doc["validated"] = True
     path.write_text(json.dumps(doc))
-    with pytest.raises(io.InputError, match="acceptance") as e:
+    with pytest.raises(InputError, match="acceptance") as e:
         load_for_export(path)
     assert e.value.field == "validation.acceptance.passed"
     forced = load_for_export(path, force=True)

@@ -8,8 +8,8 @@ import json
 
 import pytest
 
-from hydroarc_jax import io
-from hydroarc_jax.io import InputError
+from hydroarc_jax import jsonfiles, plant_files
+from hydroarc_jax.errors import InputError
 from tuning.acceptance import (AcceptanceSpec, Scenarios, Target, evaluate_acceptance,
                                feasibility_table, move_demand)
 
@@ -34,7 +34,7 @@ def test_bundled_default_loads_and_round_trips():
 
 
 def _doc():
-    return json.loads(io.data_path("acceptance.json").read_text())
+    return json.loads(jsonfiles.data_path("acceptance.json").read_text())
 
 
 @pytest.mark.parametrize("edit,field", [
@@ -86,7 +86,7 @@ def test_feasibility_says_which_moves_the_cylinder_can_make():
     """The fast move needs more force than the cylinder gives from 22.5 kg on (demand > 1:
     the valve saturates whatever the gains; measured 0.51, 0.68, 1.01, 1.34, 1.51 at 0, 7.5,
     22.5, 37.5, 45 kg); the slow move and the sine need under a quarter of it everywhere."""
-    p = io.load_params()
+    p = plant_files.load_params()
     demand = [move_demand("fast-p2p", p, m) for m in (0.0, 7.5, 22.5, 37.5, 45.0)]
     assert [round(d, 2) for d in demand] == [0.51, 0.68, 1.01, 1.34, 1.51]
     table = feasibility_table(["fast-p2p", "slow-p2p", "sine"], [0.0, 7.5, 22.5, 45.0], p, 0.9)

@@ -12,11 +12,12 @@ import json
 import numpy as np
 import pytest
 
-from hydroarc_jax import io
+from hydroarc_jax import gains_files, jsonfiles
 from hydroarc_jax.controllers.arc import adaptation_schedule
+from hydroarc_jax.errors import InputError
 from hydroarc_jax.simulate import simulate
 
-PAPER = io.load_gains(None, "arc1")[1]
+PAPER = gains_files.load_gains(None, "arc1")[1]
 SCHEDULED = PAPER._replace(gamma_hold=0.05, v_adapt=0.002)
 SLOW_G2 = PAPER._replace(gamma=(0.01, 0.015, 0.0, 0.0, 0.0, 0.0))
 
@@ -52,15 +53,15 @@ def test_schedule_quiets_the_standstill_and_keeps_the_moves():
 
 
 def test_gains_files_without_the_schedule_load_and_bad_values_are_refused(tmp_path):
-    doc = json.loads(io.data_path("gains_arc_paper.json").read_text())
+    doc = json.loads(jsonfiles.data_path("gains_arc_paper.json").read_text())
     assert "gamma_hold" not in doc["gains"]   # a file of the first format version
-    g = io.load_gains(io.data_path("gains_arc_paper.json"), "arc1")[1]
+    g = gains_files.load_gains(jsonfiles.data_path("gains_arc_paper.json"), "arc1")[1]
     assert g.gamma_hold == 1.0 and g.v_adapt == 0.002
     for field, bad in (("gamma_hold", 1.5), ("v_adapt", 0.0), ("gamma_hold", -0.1)):
         d = json.loads(json.dumps(doc))
         d["gains"][field] = bad
         p = tmp_path / "g.json"
         p.write_text(json.dumps(d))
-        with pytest.raises(io.InputError) as e:
-            io.load_gains(p, "arc1")
+        with pytest.raises(InputError) as e:
+            gains_files.load_gains(p, "arc1")
         assert field in str(e.value)

@@ -13,11 +13,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from hydroarc_jax import io, plant
+from hydroarc_jax import gains_files, plant, plant_files
 from hydroarc_jax.controllers import ArcValveController, make_controller
 from hydroarc_jax.controllers.arc import SC3, SC4, scaled_model
 from hydroarc_jax.controllers.arc_valve import arc_gains_of
 from hydroarc_jax.controllers.registry import gain_names, get_gain, set_gains
+from hydroarc_jax.errors import InputError
 from hydroarc_jax.experiments import get_experiment
 from hydroarc_jax.params import ArcGains, ArcValveGains, SensorParams, design_model
 from hydroarc_jax.plant import PlantConfig
@@ -25,7 +26,7 @@ from hydroarc_jax.reference import discretize, filter_matrices, filter_sequence
 from hydroarc_jax.rollout import rollout
 from hydroarc_jax.scenarios import make_batch
 
-P = io.load_params()
+P = plant_files.load_params()
 HORIZON = 2.5
 HIGH = dict(kp=50.0, k2s=50.0, k3s=50.0)  # the issue's first experiment
 
@@ -51,15 +52,15 @@ def _np(m):
 # -- registry and gains files --------------------------------------------------------------
 
 def test_registry_and_gains_file():
-    name, g, _ = io.load_gains(None, "arc1v")
+    name, g, _ = gains_files.load_gains(None, "arc1v")
     assert name == "arc1v" and isinstance(g, ArcValveGains)
     assert {"k4", "deriv_hz"} <= set(gain_names("arc1v"))
     assert gain_names("arc1v")[:len(gain_names("arc1"))] == gain_names("arc1")
     assert get_gain(set_gains(g, {"k4": 42.0, "gamma2": 0.02}), "k4") == 42.0
     assert arc_gains_of(g) == ArcGains(**{f: getattr(g, f) for f in ArcGains._fields})
-    bad = io.gains_document("arc1v", g)["gains"] | {"k4": 0.0}
-    with pytest.raises(io.InputError, match="k4"):
-        io.gains_from_dict("arc1v", bad)
+    bad = gains_files.gains_document("arc1v", g)["gains"] | {"k4": 0.0}
+    with pytest.raises(InputError, match="k4"):
+        gains_files.gains_from_dict("arc1v", bad)
     c = make_controller("arc2v", g.as_arrays(), P)
     assert isinstance(c, ArcValveController) and c.arc.variant == "arc2"
     with pytest.raises(TypeError):
@@ -162,7 +163,7 @@ def test_default_gains_stable_and_quiet_with_the_valve_at_0_7_and_1_3_times():
     nominal valve's error.
     (7.5 kg with the slow valve is where a small k4 or a slow derivative-path filter
     limit-cycles: 5 V at k4 = 10, deriv_hz = 10.)"""
-    g = io.load_gains(None, "arc1v")[1].as_arrays()
+    g = gains_files.load_gains(None, "arc1v")[1].as_arrays()
     perts = ({}, {"valve_hz": 0.7}, {"valve_hz": 1.3})
     b = _batch([0.0, 7.5, 45.0], perts)
     m = _np(_metrics("arc1v", g, b, SensorParams()))

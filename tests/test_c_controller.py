@@ -23,10 +23,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from hydroarc_jax import PlantConfig, SensorParams, __version__, io, plant, sensors
+from hydroarc_jax import PlantConfig, SensorParams, __version__, plant, sensors
+from hydroarc_jax import gains_files, plant_files
 from hydroarc_jax.c_controller import FILES, MARKER, render_c_controller, write_c_controller
 from hydroarc_jax.c_controller.replay import record_closed_loop
 from hydroarc_jax.controllers import make_controller
+from hydroarc_jax.errors import InputError
 from hydroarc_jax.experiments import get_experiment
 from hydroarc_jax.plant import X
 from hydroarc_jax.rollout import rollout_jit
@@ -47,7 +49,7 @@ CONTROLLERS = ("arc1", "arc2", "pid")
 REPLAY_TOL_V = 1e-9
 CLOSED_LOOP_TOL_M = 1e-9  # 1e-6 mm
 FLOAT_TOL_M = 0.05e-3  # the target for the float build, 0.05 mm
-PARAMS = io.load_params()
+PARAMS = plant_files.load_params()
 
 
 # -- building --------------------------------------------------------------------------
@@ -114,7 +116,7 @@ def build(tmp_path_factory):
     root = tmp_path_factory.mktemp("c_controller")
     out = {}
     for name in CONTROLLERS:
-        gains = io.load_gains(None, name)[1]
+        gains = gains_files.load_gains(None, name)[1]
         d = root / name
         paths = write_c_controller(d, name, gains, PARAMS, Ts=TS, sensor_params=SP,
                                    provenance={"gains_sha256": "0" * 64, "test": name})
@@ -125,7 +127,7 @@ def build(tmp_path_factory):
     for ab in ("alpha2dot_c", "adaptation_sign"):
         d = root / f"arc1_no_{ab}"
         d.mkdir()
-        files = render_c_controller("arc1", io.load_gains(None, "arc1")[1], PARAMS, Ts=TS,
+        files = render_c_controller("arc1", gains_files.load_gains(None, "arc1")[1], PARAMS, Ts=TS,
                                     sensor_params=SP, _ablate=(ab,))
         (d / "hydroarc_controller.c").write_text(files["hydroarc_controller.c"])
         (d / "hydroarc_controller.h").write_text(files["hydroarc_controller.h"])
@@ -168,7 +170,8 @@ def recordings():
     pays, s0s, xrefs, noises, lengths = _case_inputs()
     rec = {}
     for name in CONTROLLERS:
-        ctrl = make_controller(name, io.load_gains(None, name)[1].as_arrays(), PARAMS, Ts=TS)
+        gains = gains_files.load_gains(None, name)[1]
+        ctrl = make_controller(name, gains.as_arrays(), PARAMS, Ts=TS)
         run = jax.jit(jax.vmap(lambda p, s0, xr, nz: _record(
             ctrl, PARAMS._replace(payload_kg=p), s0, xr, nz)))
         raw, u, x, x1d, cstate = (np.asarray(a) for a in run(pays, s0s, xrefs, noises))
@@ -368,7 +371,7 @@ def test_generated_sources_are_plain_c99_with_exact_constants(build, name):
     assert "HYDROARC_BD_ALPHA_F" in h and "HYDROARC_V_CHANNEL_LIMIT" in h
     assert ("HYDROARC_KP_F" in h) and ("HYDROARC_GAMMA_1_F" in h) == (name != "pid")
     # the gains are the gains: the header's KP is the file's value to the last bit
-    kp = io.load_gains(None, name)[1]
+    kp = gains_files.load_gains(None, name)[1]
     kp = float(kp.Kp if name == "pid" else kp.kp)
     assert re.search(rf"#define HYDROARC_KP\s+{re.escape(kp.hex())}\n", h)
     assert "generated code from one definition" in c
@@ -435,16 +438,16 @@ def test_example_main_replays_a_log_through_the_makefile(build, recordings, tmp_
 
 
 def test_write_refuses_a_foreign_folder_and_rewrites_its_own(tmp_path):
-    g = io.load_gains(None, "pid")[1]
+    g = gains_files.load_gains(None, "pid")[1]
     foreign = tmp_path / "foreign"
     foreign.mkdir()
     (foreign / "notes.txt").write_text("mine")
-    with pytest.raises(io.InputError, match="not a previous c-controller export"):
+    with pytest.raises(InputError, match="not a previous c-controller export"):
         write_c_controller(foreign, "pid", g, PARAMS)
     assert sorted(p.name for p in foreign.iterdir()) == ["notes.txt"]
     afile = tmp_path / "a_file"
     afile.write_text("x")
-    with pytest.raises(io.InputError):
+    with pytest.raises(InputError):
         write_c_controller(afile, "pid", g, PARAMS)
     ours = tmp_path / "ours"
     write_c_controller(ours, "pid", g, PARAMS)
@@ -454,7 +457,7 @@ def test_write_refuses_a_foreign_folder_and_rewrites_its_own(tmp_path):
     assert sorted(p.name for p in ours.iterdir()) == sorted(list(FILES) + ["replay"])
     assert not list(ours.glob(".*tmp"))
     assert [p.name for p in paths] == list(FILES)
-    with pytest.raises(io.InputError):
+    with pytest.raises(InputError):
         render_c_controller("arc1", g, PARAMS)  # PID gains for an ARC
-    with pytest.raises(io.InputError):
+    with pytest.raises(InputError):
         render_c_controller("lqr", g, PARAMS)

@@ -24,7 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from hydroarc_jax import io, plant, sensors
+from hydroarc_jax import gains_files, plant, sensors
 from hydroarc_jax.c_controller import CONTROLLERS, render_c_controller, write_c_controller
 from hydroarc_jax.c_controller.replay import record_closed_loop
 from hydroarc_jax.controllers import make_controller
@@ -86,7 +86,7 @@ def setup(tmp_path_factory):
 def _build(out, name):
     root = out["root"]
     pays, s0s, xrefs, noises = out["inputs"]
-    gains = io.load_gains(None, name)[1]
+    gains = gains_files.load_gains(None, name)[1]
     d = root / name
     write_c_controller(d, name, gains, PARAMS, Ts=TS, sensor_params=SP,
                        provenance={"test": name})

@@ -8,7 +8,7 @@ import re
 import numpy as np
 import pytest
 
-from hydroarc_jax import io
+from hydroarc_jax import gains_files, jsonfiles
 from hydroarc.cli import main
 from hydroarc_jax.compare import (CONTROLLERS, PAPER_CASES, check_controllers,
                                   comparison_markdown, run_comparison, summary_table)
@@ -35,7 +35,7 @@ def test_arc1v_records_are_the_bundled_gains_simulated(arc_pair):
     records, series = arc_pair
     assert [(r["experiment"], r["payload_kg"], r["controller"]) for r in records] == [
         (e, p, c) for e, p in PAPER_CASES for c in ("arc1", "arc1v")]
-    gains = io.load_gains(None, "arc1v")[1]  # data/gains_arc1v.json
+    gains = gains_files.load_gains(None, "arc1v")[1]  # data/gains_arc1v.json
     assert gains.k4 > 0
     for (exp, payload) in PAPER_CASES:
         rec = next(r for r in records if (r["experiment"], r["payload_kg"], r["controller"])
@@ -97,6 +97,6 @@ def test_cli_bad_controller_and_gains_are_exit_2(tmp_path, capsys):
     assert main(["compare", "--controllers", "arc1,lqr", "--out", str(out)]) == 2
     assert "--controllers" in capsys.readouterr().err and not out.exists()
     # ARC1 gains (no k4) given as ARC1-V gains
-    paper = str(io.data_path("gains_arc_paper.json"))
+    paper = str(jsonfiles.data_path("gains_arc_paper.json"))
     assert main(["compare", "--arc1v-gains", paper, "--out", str(out)]) == 2
     assert "arc1v" in capsys.readouterr().err and not out.exists()

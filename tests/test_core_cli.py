@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 from hydroarc.cli import main
-from hydroarc_jax.io import data_path
+from hydroarc_jax.jsonfiles import data_path
 
 SUMMARY_FIELDS = {
     "controller", "experiment", "payload_kg", "rms_error_m", "max_error_m", "final_error_m",
@@ -138,7 +138,7 @@ def test_installed_console_script_runs_from_anywhere(tmp_path):
 
 
 def test_atomic_writes_get_ordinary_file_modes(tmp_path):
-    from hydroarc_jax.io import write_atomic
+    from hydroarc_jax.jsonfiles import write_atomic
 
     mask = os.umask(0o022)
     try:

@@ -83,7 +83,7 @@ def test_batch_over_payloads_and_seeds_equals_single_runs():
 
 def test_pid_defaults_follow_the_classical_procedure():
     from hydroarc_jax.controllers import classical_pid_gains
-    from hydroarc_jax.io import load_gains
+    from hydroarc_jax.gains_files import load_gains
 
     ref = classical_pid_gains(PlantParams())
     g = load_gains(None, "pid")[1]

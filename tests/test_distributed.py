@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hydroarc_jax import io
+from hydroarc_jax.errors import InputError
 from tuning import distributed as dist
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -108,7 +108,7 @@ def test_flags_win_over_environment():
               dist.ENV_PROCESS_ID: "0"}, dist.ENV_NUM_PROCESSES),
 ])
 def test_bad_layouts_are_input_errors(kw, env, field):
-    with pytest.raises(io.InputError) as e:
+    with pytest.raises(InputError) as e:
         dist.config_from_args(_ns(**kw), env)
     assert e.value.field == field
 

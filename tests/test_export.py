@@ -20,12 +20,13 @@ import scipy.signal
 from hypothesis import given, settings, strategies as st
 
 import hydroarc_jax  # noqa: F401
-from hydroarc_jax import io
+from hydroarc_jax import gains_files, jsonfiles, plant_files
+from hydroarc_jax.errors import InputError
 from hydroarc.cli import main
+from hydroarc_jax import export as ex
 from hydroarc_jax.controllers import SC3, SC4
 from hydroarc_jax.controllers.arc import scaled_model
 from hydroarc_jax.params import ArcGains, PidGains
-from hydroarc_jax import export as ex
 
 try:
     import tomllib  # Python >= 3.11
@@ -50,7 +51,7 @@ def odd_gains(seed=0) -> ArcGains:
 
 
 def odd_params():
-    p = io.load_params()
+    p = plant_files.load_params()
     return p._replace(A1=p.A1 * (1 + 1 / 3e3), kq1=p.kq1 * 1.0000000000000002, J0=78.69 / 7 * 7.1,
                       a=0.8 + 1e-9)
 
@@ -58,12 +59,13 @@ def odd_params():
 @pytest.fixture
 def files(tmp_path):
     params_file = tmp_path / "params.json"
-    io.save_params(params_file, odd_params())
+    plant_files.save_params(params_file, odd_params())
     gains_file = tmp_path / "gains.json"
-    io.save_gains(gains_file, "arc1", odd_gains(), validated=True,
-                  validation={"held_out_mean_max_error_m": {"initial": 0.005, "tuned": 0.003},
-                              "note": NASTY, "cases": [{"payload_kg": 7.5}, None]},
-                  provenance={"params_file": str(params_file), "objective": "mean",
+    gains_files.save_gains(gains_file, "arc1", odd_gains(), validated=True,
+                           validation={"held_out_mean_max_error_m": {"initial": 0.005,
+                                                                     "tuned": 0.003},
+                                       "note": NASTY, "cases": [{"payload_kg": 7.5}, None]},
+                           provenance={"params_file": str(params_file), "objective": "mean",
                               "seeds": [0, 1], "nothing": None, "text": NASTY})
     return gains_file, params_file
 
@@ -157,7 +159,7 @@ def test_any_float64_survives_every_text_format(tmp_path_factory, values):
     g = ArcGains(kp=values[0], k2s=values[1], k3s=values[2], w2=values[3], w3=values[4],
                  wf=values[5] % 500 + 1.0)
     path = tmp / "g.json"
-    io.save_gains(path, "arc1", g, validated=True)
+    gains_files.save_gains(path, "arc1", g, validated=True)
     exp = {f"gains.{k}": float(getattr(g, k)) for k in ("kp", "k2s", "k3s", "w2", "w3", "wf")}
     check_numbers(_json_get(json.loads(ex.export_gains(path, "json"))), exp)
     check_numbers(_json_get(tomllib.loads(ex.export_gains(path, "toml"))), exp)
@@ -259,45 +261,45 @@ def test_plant_source_order(files, tmp_path):
     gains_file, params_file = files
     # 1. provenance.params_file
     doc = json.loads(ex.export_gains(gains_file, "json"))
-    assert doc["plant"]["A1"] == odd_params().A1 != io.load_params().A1
+    assert doc["plant"]["A1"] == odd_params().A1 != plant_files.load_params().A1
     # 2. --params overrides it
     other = tmp_path / "other.json"
-    io.save_params(other, io.load_params()._replace(J0=80.5))
+    plant_files.save_params(other, plant_files.load_params()._replace(J0=80.5))
     doc = json.loads(ex.export_gains(gains_file, "json", params_path=other))
     assert doc["plant"]["J0"] == 80.5 and doc["provenance"]["params_source"] == str(other)
     # 3. no params_file: the bundled defaults
     plain = tmp_path / "plain.json"
-    io.save_gains(plain, "arc1", ArcGains(), validated=True)
+    gains_files.save_gains(plain, "arc1", ArcGains(), validated=True)
     doc = json.loads(ex.export_gains(plain, "json"))
-    assert doc["plant"] == {k: float(getattr(io.load_params(), k)) for k in doc["plant"]}
+    assert doc["plant"] == {k: float(getattr(plant_files.load_params(), k)) for k in doc["plant"]}
     # a relative params_file resolves beside the gains file
     rel = tmp_path / "rel.json"
-    io.save_gains(rel, "arc1", ArcGains(), validated=True,
-                  provenance={"params_file": params_file.name})
+    gains_files.save_gains(rel, "arc1", ArcGains(), validated=True,
+                           provenance={"params_file": params_file.name})
     assert json.loads(ex.export_gains(rel, "json"))["plant"]["A1"] == odd_params().A1
 
 
 def test_params_hash_mismatch_and_missing_file(files, tmp_path):
     gains_file, params_file = files
-    digest = ex._sha256(params_file)
+    digest = jsonfiles.sha256_file(params_file)
     good = tmp_path / "hashed.json"
-    io.save_gains(good, "arc1", ArcGains(), validated=True,
-                  provenance={"params_file": str(params_file), "params_sha256": digest})
+    gains_files.save_gains(good, "arc1", ArcGains(), validated=True,
+                           provenance={"params_file": str(params_file), "params_sha256": digest})
     ex.export_gains(good, "json")
-    io.save_params(params_file, io.load_params())  # the file changed after tuning
-    with pytest.raises(io.InputError, match="changed since the gains were tuned"):
+    plant_files.save_params(params_file, plant_files.load_params())  # the file changed after tuning
+    with pytest.raises(InputError, match="changed since the gains were tuned"):
         ex.export_gains(good, "json")
     gone = tmp_path / "gone.json"
-    io.save_gains(gone, "arc1", ArcGains(), validated=True,
-                  provenance={"params_file": str(tmp_path / "missing.json")})
-    with pytest.raises(io.InputError, match="pass --params"):
+    gains_files.save_gains(gone, "arc1", ArcGains(), validated=True,
+                           provenance={"params_file": str(tmp_path / "missing.json")})
+    with pytest.raises(InputError, match="pass --params"):
         ex.export_gains(gone, "json")
 
 
 @needs_toml
 def test_pid_export(tmp_path):
     path = tmp_path / "pid.json"
-    io.save_gains(path, "pid", PidGains(Kp=123.4 + 1 / 3), validated=True)
+    gains_files.save_gains(path, "pid", PidGains(Kp=123.4 + 1 / 3), validated=True)
     doc = json.loads(ex.export_gains(path, "json"))
     assert doc["controller"] == "pid" and doc["gains"]["Kp"] == 123.4 + 1 / 3
     assert doc["units"]["gains.Kp"] == "V/m" and "adaptation" not in doc
@@ -313,7 +315,7 @@ def test_pid_export(tmp_path):
 
 
 def test_bundled_paper_gains_are_refused_without_force(tmp_path, capsys):
-    paper = io.data_path("gains_arc_paper.json")
+    paper = jsonfiles.data_path("gains_arc_paper.json")
     out = tmp_path / "x.h"
     assert main(["export", str(paper), "--format", "c-header", "--out", str(out)]) == 2
     assert "validated" in capsys.readouterr().err and not out.exists()
@@ -326,7 +328,7 @@ def test_bundled_paper_gains_are_refused_without_force(tmp_path, capsys):
 @needs_toml
 def test_refused_or_bad_export_leaves_the_old_file(tmp_path, capsys):
     bad = tmp_path / "bad.json"
-    io.save_gains(bad, "arc1", ArcGains(), validated=False)
+    gains_files.save_gains(bad, "arc1", ArcGains(), validated=False)
     out = tmp_path / "gains.toml"
     out.write_text("old content\n")
     assert main(["export", str(bad), "--out", str(out)]) == 2  # format from the suffix
@@ -340,7 +342,7 @@ def test_refused_or_bad_export_leaves_the_old_file(tmp_path, capsys):
     assert main(["export", str(bad), "--out", str(tmp_path / "x.bin")]) == 2  # no format
     assert out.read_text() == "old content\n"
     good = tmp_path / "good.json"
-    io.save_gains(good, "arc1", ArcGains(), validated=True)
+    gains_files.save_gains(good, "arc1", ArcGains(), validated=True)
     assert main(["export", str(good), "--out", str(out)]) == 0
     assert tomllib.loads(out.read_text())["validated"] is True
     assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.json", "gains.toml", "good.json"]
@@ -348,7 +350,7 @@ def test_refused_or_bad_export_leaves_the_old_file(tmp_path, capsys):
 
 def test_stdout_export(tmp_path, capsys):
     good = tmp_path / "good.json"
-    io.save_gains(good, "arc1", ArcGains(), validated=True)
+    gains_files.save_gains(good, "arc1", ArcGains(), validated=True)
     assert main(["export", str(good), "--format", "json"]) == 0
     assert json.loads(capsys.readouterr().out)["gains"]["kp"] == 19.0
 
@@ -356,24 +358,25 @@ def test_stdout_export(tmp_path, capsys):
 def test_tune_provenance_conventions(tmp_path):
     """'hydroarc tune' records the bundled plant as "bundled default (...)" with the bundled
     file's sha256, and in-memory parameters with no file at all."""
-    bundled_sha = ex._sha256(io.data_path(io.DEFAULT_PARAMS_FILE))
+    bundled_sha = jsonfiles.sha256_file(jsonfiles.data_path(plant_files.DEFAULT_PARAMS_FILE))
     g = tmp_path / "tuned.json"
-    io.save_gains(g, "arc1", ArcGains(), validated=True,
-                  provenance={"params_file": "bundled default (data/plant_params.json)",
+    gains_files.save_gains(g, "arc1", ArcGains(), validated=True,
+                           provenance={"params_file": "bundled default (data/plant_params.json)",
                               "params_sha256": bundled_sha, "Ts": 1e-3})
     doc = json.loads(ex.export_gains(g, "json"))
-    assert doc["plant"]["A1"] == io.load_params().A1
+    assert doc["plant"]["A1"] == plant_files.load_params().A1
     assert doc["provenance"]["params_sha256"] == bundled_sha
-    io.save_gains(g, "arc1", ArcGains(), validated=True,
-                  provenance={"params_file": "bundled default", "params_sha256": "0" * 64})
-    with pytest.raises(io.InputError, match="changed since the gains were tuned"):
+    gains_files.save_gains(g, "arc1", ArcGains(), validated=True,
+                           provenance={"params_file": "bundled default", "params_sha256": "0" * 64})
+    with pytest.raises(InputError, match="changed since the gains were tuned"):
         ex.export_gains(g, "json")
-    io.save_gains(g, "arc1", ArcGains(), validated=True,
-                  provenance={"params_file": "in-memory PlantParams", "params_sha256": "1" * 64})
-    with pytest.raises(io.InputError, match="pass --params"):
+    gains_files.save_gains(g, "arc1", ArcGains(), validated=True,
+                           provenance={"params_file": "in-memory PlantParams",
+                                       "params_sha256": "1" * 64})
+    with pytest.raises(InputError, match="pass --params"):
         ex.export_gains(g, "json")
     other = tmp_path / "p.json"
-    io.save_params(other, odd_params())
+    plant_files.save_params(other, odd_params())
     assert json.loads(ex.export_gains(g, "json", params_path=other))["plant"]["A1"] == \
         odd_params().A1
 
@@ -383,7 +386,7 @@ def test_export_from_objects_needs_no_files():
     from hydroarc_jax.params import ArcGains, PlantParams
 
     gains, params = ArcGains(kp=23.5), PlantParams(kq1=3.6e-8)
-    with pytest.raises(io.InputError, match="validation gate"):
+    with pytest.raises(InputError, match="validation gate"):
         ex.export_entries("arc1", gains, params)
     doc = json.loads(ex.render(ex.export_entries("arc1", gains, params, validated=True), "json"))
     assert doc["gains"]["kp"] == 23.5 and doc["plant"]["kq1"] == 3.6e-8
@@ -395,7 +398,7 @@ def test_cli_c_controller_writes_the_folder_and_refuses_unvalidated(tmp_path, ca
     """`hydroarc export G.json --format c-controller --out DIR` (the interface of the issue)."""
     from hydroarc_jax.c_controller import FILES
 
-    paper = str(io.data_path("gains_arc_paper.json"))
+    paper = str(jsonfiles.data_path("gains_arc_paper.json"))
     out = tmp_path / "ctrl"
     assert main(["export", paper, "--format", "c-controller", "--out", str(out)]) == 2
     assert "validated" in capsys.readouterr().err and not out.exists()

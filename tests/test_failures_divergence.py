@@ -8,7 +8,7 @@ from types import SimpleNamespace
 
 from cli_harness import check_guarantees
 from hydroarc import outputs
-from hydroarc_jax.io import data_path
+from hydroarc_jax.jsonfiles import data_path
 
 
 def test_simulate_with_a_nan_command_diverges_and_exits_1(tmp_path):

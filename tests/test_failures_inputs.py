@@ -11,8 +11,9 @@ import numpy as np
 import pytest
 
 from cli_harness import check_guarantees
-from hydroarc_jax import io, limits
-from hydroarc_jax.io import InputError, data_path
+from hydroarc_jax import gains_files, input_limits, plant_files
+from hydroarc_jax.errors import InputError
+from hydroarc_jax.jsonfiles import data_path
 
 
 def _params_doc():
@@ -44,7 +45,7 @@ def test_duplicate_keys_are_refused_with_line_and_field(tmp_path):
     assert text.count('"kp"') == 2
     path = tmp_path / "dup.json"
     path.write_text(text)
-    e = _error(io.load_gains, path)
+    e = _error(gains_files.load_gains, path)
     line = text.splitlines().index('  "kp": 1e6,') + 1
     assert e.path == path and e.field == "gains.kp" and e.line == line
     assert "duplicate key 'kp'" in str(e)
@@ -55,7 +56,7 @@ def test_huge_integers_are_refused_with_line_and_field(tmp_path, digits):
     text = json.dumps(_params_doc(), indent=1).replace('"A1": 0.002027', '"A1": ' + "9" * digits)
     path = tmp_path / "big.json"
     path.write_text(text)
-    e = _error(io.load_params, path)
+    e = _error(plant_files.load_params, path)
     assert e.field == "params.A1" and e.line == next(
         i for i, ln in enumerate(text.splitlines(), 1) if '"A1"' in ln)
     assert f"{digits} digits" in str(e)
@@ -64,31 +65,31 @@ def test_huge_integers_are_refused_with_line_and_field(tmp_path, digits):
 def test_float_overflow_is_named(tmp_path):
     path = _write_params(tmp_path)
     path.write_text(path.read_text().replace('"Ps": 6900000.0', '"Ps": 1e400'))
-    e = _error(io.load_params, path)
+    e = _error(plant_files.load_params, path)
     assert e.field == "params.Ps" and "overflows a float64" in str(e)
 
 
 def test_deep_nesting_and_binary_bytes_are_input_errors(tmp_path):
     deep = tmp_path / "deep.json"
     deep.write_text("[" * 100_000 + "]" * 100_000)
-    e = _error(io.load_params, deep)
+    e = _error(plant_files.load_params, deep)
     assert "nested deeper than 64" in str(e) and e.line == 1
     binary = tmp_path / "bin.json"
     binary.write_bytes(b'{"params":\n {"a": \xff\xfe\x00}}')
-    e = _error(io.load_params, binary)
+    e = _error(plant_files.load_params, binary)
     assert "not UTF-8" in str(e) and e.line == 2
     folder = tmp_path / "dir.json"
     folder.mkdir()
-    assert "is a folder" in str(_error(io.load_params, folder))
+    assert "is a folder" in str(_error(plant_files.load_params, folder))
     big = tmp_path / "huge.json"
     with open(big, "wb") as f:
-        f.truncate(limits.MAX_JSON_BYTES + 10)
-    assert "larger than" in str(_error(io.load_params, big))
+        f.truncate(input_limits.MAX_JSON_BYTES + 10)
+    assert "larger than" in str(_error(plant_files.load_params, big))
 
 
 def test_python_api_rejects_integers_that_overflow():
-    values = {**io.load_params()._asdict(), "J0": 10**400}
-    assert _error(io.params_from_dict, values).field == "J0"
+    values = {**plant_files.load_params()._asdict(), "J0": 10**400}
+    assert _error(plant_files.params_from_dict, values).field == "J0"
 
 
 # -- physical sanity -------------------------------------------------------------------------
@@ -103,15 +104,15 @@ def test_python_api_rejects_integers_that_overflow():
     ({"valve_offset": 20.0}, "valve_offset", "u_max"),
 ])
 def test_implausible_plants_are_blamed_on_the_right_field(tmp_path, changes, field, needle):
-    e = _error(io.load_params, _write_params(tmp_path, **changes))
+    e = _error(plant_files.load_params, _write_params(tmp_path, **changes))
     assert e.field == field and needle in str(e), str(e)
 
 
 def test_every_plant_limit_has_a_reason_and_the_bundled_plant_is_inside():
-    p = io.load_params()
-    for name, (lo, hi, reason) in limits.PLANT_RANGES.items():
+    p = plant_files.load_params()
+    for name, (lo, hi, reason) in input_limits.PLANT_RANGES.items():
         assert lo <= getattr(p, name) <= hi and reason, name
-    assert set(limits.PLANT_RANGES) == set(p._fields)
+    assert set(input_limits.PLANT_RANGES) == set(p._fields)
 
 
 def test_reference_filter_bandwidth_is_bounded(tmp_path):
@@ -119,7 +120,7 @@ def test_reference_filter_bandwidth_is_bounded(tmp_path):
     doc["gains"]["wf"] = 1e300
     path = tmp_path / "g.json"
     path.write_text(json.dumps(doc))
-    e = _error(io.load_gains, path)
+    e = _error(gains_files.load_gains, path)
     assert e.field == "wf" and "bandwidth" in str(e)
 
 
@@ -295,11 +296,11 @@ def test_checkpoint_problems_name_the_file_and_field(tmp_path):
 
 
 def test_limits_module_documents_every_bound():
-    assert limits.MIN_DURATION_S == 0.01 and math.isfinite(limits.MAX_DURATION_S)
-    assert limits.SEED_RANGE == (0, 2**32 - 1)
+    assert input_limits.MIN_DURATION_S == 0.01 and math.isfinite(input_limits.MAX_DURATION_S)
+    assert input_limits.SEED_RANGE == (0, 2**32 - 1)
     for name in ("MAX_JSON_BYTES", "MAX_JSON_DEPTH", "MAX_JSON_INT_DIGITS", "MAX_GRID_POINTS",
                  "MAX_SWEEP_ROLLOUTS", "MAX_CHUNK_SIZE", "MAX_SEEDS"):
-        assert getattr(limits, name) > 0
+        assert getattr(input_limits, name) > 0
 
 
 def test_a_nul_in_an_input_file_name_is_exit_2(tmp_path):

@@ -26,7 +26,8 @@ import identification
 import tuning.tune as tune_mod
 from cli_harness import check_guarantees, run_cli, tree
 from hydroarc import outputs
-from hydroarc_jax.io import InputError, data_path
+from hydroarc_jax.errors import InputError
+from hydroarc_jax.jsonfiles import data_path
 from tuning import sweep as sweep_mod
 
 GAINS = data_path("gains_arc_paper.json")

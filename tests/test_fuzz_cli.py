@@ -26,7 +26,8 @@ from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
 from cli_harness import check_guarantees
-from hydroarc_jax.io import InputError, data_path
+from hydroarc_jax.errors import InputError
+from hydroarc_jax.jsonfiles import data_path
 
 SCALE = float(os.environ.get("HYDROARC_FUZZ_SCALE", "1"))
 LONG = SCALE > 1

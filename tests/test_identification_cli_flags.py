@@ -9,7 +9,7 @@ import identification
 from cli_harness import check_guarantees, run_cli
 from hydroarc.cli import build_parser
 from hydroarc.identify_cmd import identify_config
-from hydroarc_jax.io import InputError
+from hydroarc_jax.errors import InputError
 from identification import IdentifyConfig
 
 

@@ -9,12 +9,12 @@ import math
 import numpy as np
 import pytest
 
-from hydroarc_jax import io
+from hydroarc_jax import jsonfiles, plant_files
 from hydroarc.cli import main
 from hydroarc.synth_logs import synth_logs
 from identification import identify, load_logs
 
-LOGS = io.data_path("logs")
+LOGS = jsonfiles.data_path("logs")
 TOL = {"kq1": 0.01, "kq2": 0.01, "beta_e": 0.05, "Fc": 0.10, "b_v": 0.10}
 
 
@@ -40,13 +40,13 @@ def run(tmp_path_factory):
 def test_identify_reaches_the_accuracy_targets(run):
     tmp, rc, out = run
     assert rc == 0
-    truth = io.load_params(LOGS / "truth.json")
-    got = io.load_params(out)  # the file is a full, valid parameter set
+    truth = plant_files.load_params(LOGS / "truth.json")
+    got = plant_files.load_params(out)  # the file is a full, valid parameter set
     for name, tol in TOL.items():
         t, g = getattr(truth, name), getattr(got, name)
         assert abs(g - t) <= tol * abs(t), f"{name}: {g} vs truth {t}"
     # Not the defaults: the fit moved every identified field off the initial values.
-    default = io.load_params()
+    default = plant_files.load_params()
     assert abs(got.beta_e - default.beta_e) > 0.1 * default.beta_e
     # Fields that are not identified are copied from the initial parameters; the payload is
     # the logs' one.
@@ -61,7 +61,7 @@ def test_identify_reaches_the_accuracy_targets(run):
 def test_intervals_cover_the_truth_and_the_file_has_no_nan(run):
     tmp, rc, out = run
     doc = _strict_json(out)
-    truth = io.load_params(LOGS / "truth.json")
+    truth = plant_files.load_params(LOGS / "truth.json")
     se = doc["std_errors"]
     assert set(TOL) <= set(se) and all(v > 0 and math.isfinite(v) for v in se.values())
     iv = doc["fit"]["intervals_95"]
@@ -116,7 +116,7 @@ def test_identified_params_reproduce_the_logged_closed_loop_runs(run, tmp_path):
                     for r in replay) for c in ("x", "p1", "p2")}
     assert worst["x"] < 2e-5 and worst["p1"] < 1e4 and worst["p2"] < 1e4, worst
     # Reference for those thresholds: the truth with kq1 1 % off misses by more.
-    truth = io.load_params(LOGS / "truth.json")
+    truth = plant_files.load_params(LOGS / "truth.json")
     off = synth_logs(None, seed=0, truth=truth._replace(kq1=truth.kq1 * 1.01))
     worst_off = max(np.sqrt(np.mean((r.p1 - logged[r.name].p1) ** 2))
                     for r in off)
@@ -138,13 +138,13 @@ def test_diverging_dynamic_stage_keeps_the_static_estimates(run, tmp_path, capsy
     # The report is still written, and says why.
     assert "## Verdict: failed" in (tmp_path / "rep" / "report.md").read_text()
     assert "beta_e" not in doc["std_errors"] and "kq1" in doc["std_errors"]
-    truth = io.load_params(LOGS / "truth.json")
+    truth = plant_files.load_params(LOGS / "truth.json")
     assert doc["params"]["kq1"] == pytest.approx(truth.kq1, rel=0.02)  # static stage value
 
 
 def _init_with(tmp_path, **changes):
     p = tmp_path / "init.json"
-    io.save_params(p, io.load_params()._replace(**changes))
+    plant_files.save_params(p, plant_files.load_params()._replace(**changes))
     return p
 
 

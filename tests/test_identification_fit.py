@@ -9,7 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from hydroarc_jax import io, plant
+from hydroarc_jax import jsonfiles, plant, plant_files
 from hydroarc_jax.geometry import kinematics
 from hydroarc_jax.plant import PlantConfig
 from identification import dynamic_fit as dfit
@@ -25,7 +25,7 @@ from identification.windows import SteadyWindow, find_windows, local_slope
 
 @pytest.fixture(scope="module")
 def bundled():
-    return load_logs([io.data_path("logs")])
+    return load_logs([jsonfiles.data_path("logs")])
 
 
 def test_steady_windows_of_the_bundled_logs_lie_in_the_hold_phase(bundled):
@@ -65,7 +65,7 @@ def _window(v, r1, r2):
 
 
 def test_flow_gains_are_exact_on_exact_windows():
-    p = io.load_params()
+    p = plant_files.load_params()
     kq1, kq2 = 3.7e-8, 3.5e-8
     data = []
     for v in (0.01, 0.05, 0.2, -0.02, -0.1):
@@ -78,7 +78,7 @@ def test_flow_gains_are_exact_on_exact_windows():
 
 
 def test_friction_curve_is_recovered_from_exact_points():
-    p = io.load_params()
+    p = plant_files.load_params()
     truth = dict(Fc=240.0, Fs=330.0, vs=0.012, b_v=1300.0)
     v = np.array([0.005, 0.01, 0.02, 0.05, 0.1, 0.25])
     v = np.concatenate([v, -v])
@@ -90,7 +90,7 @@ def test_friction_curve_is_recovered_from_exact_points():
 
 
 def test_friction_without_slow_points_holds_the_stribeck_part():
-    p = io.load_params()
+    p = plant_files.load_params()
     v = np.array([0.08, 0.15, 0.25, -0.08, -0.15, -0.25])
     F = friction_model(v, 240.0, p.Fs, p.vs, 1300.0)
     fr = fit_friction(v, F, np.ones_like(v), p)
@@ -100,7 +100,7 @@ def test_friction_without_slow_points_holds_the_stribeck_part():
 
 
 def test_inertial_force_matches_autodiff_kinematics():
-    p = io.load_params()._replace(payload_kg=20.0)
+    p = plant_files.load_params()._replace(payload_kg=20.0)
     x = np.linspace(0.0, p.stroke, 37)
     f, m = _inertial_force(x, 0.2, p)
     for xi, fi, mi in zip(x, f, m):
@@ -111,7 +111,7 @@ def test_inertial_force_matches_autodiff_kinematics():
 
 
 def test_valve_state_matches_the_plant_spool():
-    p = io.load_params()
+    p = plant_files.load_params()
     u = np.concatenate([np.zeros(50), np.full(200, 2.0), np.linspace(2, -3, 250)])
     xv_est = valve_state(u, 1e-3, p)
 
@@ -127,7 +127,7 @@ def test_valve_state_matches_the_plant_spool():
 @pytest.fixture(scope="module")
 def small():
     """Two open-loop logs of the truth plant; a small fit problem on them."""
-    truth = io.load_params()._replace(beta_e=2.3e8, Fc=240.0, payload_kg=10.0)
+    truth = plant_files.load_params()._replace(beta_e=2.3e8, Fc=240.0, payload_kg=10.0)
     n = 700
     rng = np.random.default_rng(3)
     logs = []

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from hydroarc.cli import main
-from hydroarc_jax.io import InputError
+from hydroarc_jax.errors import InputError
 from identification.logs import LoadOptions, Log, load_log
 
 N = 1000

@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from hydroarc_jax.io import InputError
+from hydroarc_jax.errors import InputError
 from identification.csvblock import padded, parse_fast
 from identification.logs import LoadOptions, Log, load_log, parse_column_map
 

@@ -6,7 +6,7 @@ import pytest
 
 from hydroarc_jax import PlantParams
 from hydroarc.cli import main
-from hydroarc_jax.io import InputError
+from hydroarc_jax.errors import InputError
 from identification.logs import LoadOptions, load_log, load_logs, log_to_csv, parse_column_map
 
 N = 200

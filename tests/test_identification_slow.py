@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.optimize import fsolve
 
-from hydroarc_jax import io, plant
+from hydroarc_jax import jsonfiles, plant, plant_files
 from hydroarc_jax.geometry import kinematics
 from hydroarc.synth_logs import default_truth
 from identification import Log, identify
@@ -64,15 +64,15 @@ def test_logs_without_transients_cannot_identify_beta_e():
     assert any(w.startswith("beta_e cannot be identified") for w in res.warnings), res.warnings
     assert "beta_e" in res.fit["dynamic"]["not_identified"]
     assert "beta_e" not in res.std_errors
-    assert res.params.beta_e == io.load_params().beta_e  # held at the initial value
+    assert res.params.beta_e == plant_files.load_params().beta_e  # held at the initial value
     for name in ("kq1", "kq2"):  # the steady flow balance still gives the flow gains
         assert getattr(res.params, name) == pytest.approx(getattr(truth, name), rel=0.01)
     assert np.isfinite(list(res.std_errors.values())).all()
 
 
 def test_valve_bandwidth_and_offset_options():
-    res = identify([io.data_path("logs")], fit_valve=True, fit_offset=True, max_iter=60)
-    truth = io.load_params(io.data_path("logs") / "truth.json")
+    res = identify([jsonfiles.data_path("logs")], fit_valve=True, fit_offset=True, max_iter=60)
+    truth = plant_files.load_params(jsonfiles.data_path("logs") / "truth.json")
     assert res.fit["dynamic"]["status"] == "ok"
     assert res.params.valve_hz == pytest.approx(truth.valve_hz, rel=0.02)
     assert abs(res.params.valve_offset) < 0.01
@@ -90,14 +90,14 @@ def test_normal_operation_logs_identify_with_honest_intervals(tmp_path):
     from identification import load_logs
 
     truth = default_truth()._replace(payload_kg=0.0)
-    io.save_params(tmp_path / "truth.json", truth)
+    plant_files.save_params(tmp_path / "truth.json", truth)
     files = []
     for exp in ("fast-p2p", "sine"):
         assert main(["simulate", "--experiment", exp, "--params", str(tmp_path / "truth.json"),
                      "--out", str(tmp_path / exp)]) == 0
         files.append(tmp_path / exp / "rollout.csv")
     rng = np.random.default_rng(1)
-    logs = load_logs(files, io.load_params(), {"u_V": "u"})
+    logs = load_logs(files, plant_files.load_params(), {"u_V": "u"})
     for lg in logs:
         lg.x = lg.x + 3e-4 * rng.standard_normal(len(lg))
         lg.p1 = lg.p1 + 3e4 * rng.standard_normal(len(lg))
@@ -112,7 +112,7 @@ def test_normal_operation_logs_identify_with_honest_intervals(tmp_path):
         assert lo <= getattr(truth, name) <= hi, name
     # Nothing is held at 0: a held parameter sits at the plant file's value with its std.
     for n, h in res.held.items():
-        assert h["value"] == getattr(io.load_params(), n) and h["prior_std"] > 0
+        assert h["value"] == getattr(plant_files.load_params(), n) and h["prior_std"] > 0
 
 
 def test_mismatched_logs_short():

@@ -12,15 +12,15 @@ import json
 import numpy as np
 import pytest
 
-from hydroarc_jax import io
-from hydroarc_jax.io import InputError
+from hydroarc_jax import jsonfiles, plant_files
+from hydroarc_jax.errors import InputError
 from identification import IdentifyConfig, identify, load_logs, predict, segment_logs
 
 
 @pytest.fixture(scope="module")
 def logs():
     keep = ("ext_v040p00mmps", "ret_v040p00mmps", "ext_v150p00mmps", "ret_v150p00mmps")
-    return [lg for lg in load_logs([io.data_path("logs")]) if lg.name in keep]
+    return [lg for lg in load_logs([jsonfiles.data_path("logs")]) if lg.name in keep]
 
 
 def _slipped(logs, change):
@@ -65,7 +65,7 @@ def test_failed_verdict_is_saved_and_reported(logs, tmp_path):
     assert doc["status"] == "failed" and doc["reasons"] == res.reasons
     assert doc["fit"]["verdict"]["status"] == "failed"
     assert any("units" in r for r in doc["reasons"])
-    io.load_params(tmp_path / "params.json")  # still a loadable parameter file
+    plant_files.load_params(tmp_path / "params.json")  # still a loadable parameter file
     text = res.write_report(tmp_path / "report").read_text()
     assert "## Verdict: failed" in text and "do not use these parameters" in text
 
@@ -80,7 +80,7 @@ def test_clean_logs_are_ok_and_the_unidentifiable_is_held_at_its_prior(fast_only
     res = fast_only
     assert res.status in ("ok", "warning"), res.reasons
     assert not any(r.startswith("failed") for r in res.reasons)
-    default = io.load_params()
+    default = plant_files.load_params()
     assert "vs" in res.held
     for n, h in res.held.items():
         # At the plant file's value with a stated std, never at 0 or at a static-stage guess.
@@ -94,7 +94,7 @@ def test_clean_logs_are_ok_and_the_unidentifiable_is_held_at_its_prior(fast_only
 
 def test_held_prior_from_the_init_file_and_conditional_intervals(logs, fast_only, tmp_path):
     init = tmp_path / "init.json"
-    io.save_params(init, io.load_params(), std_errors={"vs": 0.001})
+    plant_files.save_params(init, plant_files.load_params(), std_errors={"vs": 0.001})
     res = identify(logs, init=init, propagate_held=False)
     assert res.held["vs"]["prior_std"] == 0.001 and res.held["vs"]["source"] == "std_errors of the init file"
     assert res.conditional_on == sorted(res.held)

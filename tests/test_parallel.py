@@ -22,7 +22,7 @@ SCRIPT = textwrap.dedent("""
     from hydroarc_jax.parallel import configure_cpu_devices, batch_mesh, shard_vmap
     assert configure_cpu_devices(2) == 2
     import jax, jax.numpy as jnp
-    from hydroarc_jax import io, sensors
+    from hydroarc_jax import plant_files, sensors
     from hydroarc_jax.rollout import rollout
     from hydroarc_jax.simulate import build
     assert len(jax.devices()) == 2
@@ -32,7 +32,7 @@ SCRIPT = textwrap.dedent("""
         raise SystemExit("expected a RuntimeError")
     except RuntimeError as e:
         assert "configure_cpu_devices(3)" in str(e) and "JAX_NUM_CPU_DEVICES=3" in str(e)
-    params = io.load_params()
+    params = plant_files.load_params()
     ctrl, s0, x_ref = build("arc1", "fast-p2p", params, duration=0.2)
     B = 3  # odd: the 2-device run pads one row
     keys = jax.random.split(jax.random.PRNGKey(0), B)

@@ -1,5 +1,5 @@
 """A params file whose identification verdict is failed is refused by tune and pipeline
-unless --force / force=True (hydroarc_jax.io.check_params_status); a warning passes. The
+unless --force / force=True (hydroarc_jax.params_verdict.check_params_status); a warning passes. The
 params file's `model` block (valve order, sub-steps) reaches `simulate`'s truth plant."""
 
 from __future__ import annotations
@@ -10,7 +10,8 @@ from pathlib import Path
 import pytest
 
 from cli_harness import check_guarantees, tree
-from hydroarc_jax import io
+from hydroarc_jax import jsonfiles, params_verdict, plant_files
+from hydroarc_jax.errors import InputError
 from hydroarc_jax.plant import PlantConfig
 
 REASONS = ["failed: p1 residual variance is 412x the noise (a unit slip?)",
@@ -18,7 +19,7 @@ REASONS = ["failed: p1 residual variance is 412x the noise (a unit slip?)",
 
 
 def _params_file(tmp_path, status=None, reasons=(), model=None, name="params.json") -> Path:
-    doc = json.loads(io.data_path(io.DEFAULT_PARAMS_FILE).read_text())
+    doc = json.loads(jsonfiles.data_path(plant_files.DEFAULT_PARAMS_FILE).read_text())
     if status is not None:
         doc["status"], doc["reasons"] = status, list(reasons)
     if model is not None:
@@ -32,42 +33,43 @@ def _params_file(tmp_path, status=None, reasons=(), model=None, name="params.jso
 
 def test_check_params_status_raises_on_failed_naming_file_and_reasons(tmp_path):
     path = _params_file(tmp_path, "failed", REASONS)
-    with pytest.raises(io.FailedParamsError) as e:
-        io.check_params_status(path)
+    with pytest.raises(params_verdict.FailedParamsError) as e:
+        params_verdict.check_params_status(path)
     msg = str(e.value)
     assert str(path) in msg and "'failed'" in msg and "--force" in msg
     assert REASONS[0] in msg and REASONS[1] in msg
     assert e.value.reasons == REASONS and e.value.field == "status"
-    assert isinstance(e.value, io.InputError)  # exit 2 in the CLI
+    assert isinstance(e.value, InputError)  # exit 2 in the CLI
     # the loaded document works the same
-    with pytest.raises(io.FailedParamsError):
-        io.check_params_status(json.loads(path.read_text()))
+    with pytest.raises(params_verdict.FailedParamsError):
+        params_verdict.check_params_status(json.loads(path.read_text()))
 
 
 def test_check_params_status_force_warning_ok_and_none(tmp_path):
     failed = _params_file(tmp_path, "failed", REASONS)
-    (w,) = io.check_params_status(failed, force=True)
+    (w,) = params_verdict.check_params_status(failed, force=True)
     assert str(failed) in w and "'failed'" in w and REASONS[1] in w and "--force" in w
     warn = _params_file(tmp_path, "warning", ["warning: a second-order valve was selected"],
                         name="warn.json")
-    (w,) = io.check_params_status(warn)
+    (w,) = params_verdict.check_params_status(warn)
     assert "'warning'" in w and "second-order valve" in w
-    assert io.check_params_status(_params_file(tmp_path, "ok", [], name="ok.json")) == []
-    assert io.check_params_status(None) == []                          # bundled: no verdict
-    assert io.check_params_status(io.load_params()) == []              # in memory
-    assert io.params_status(failed) == ("failed", REASONS)
+    check = params_verdict.check_params_status
+    assert check(_params_file(tmp_path, "ok", [], name="ok.json")) == []
+    assert check(None) == []                                   # bundled: no verdict
+    assert check(plant_files.load_params()) == []              # in memory
+    assert params_verdict.params_status(failed) == ("failed", REASONS)
 
 
 def test_a_damaged_status_field_is_an_input_error(tmp_path):
     bad = _params_file(tmp_path, "great", [], name="bad.json")
-    with pytest.raises(io.InputError, match="unknown identification verdict") as e:
-        io.check_params_status(bad)
+    with pytest.raises(InputError, match="unknown identification verdict") as e:
+        params_verdict.check_params_status(bad)
     assert e.value.field == "status"
     doc = json.loads(bad.read_text())
     doc["status"], doc["reasons"] = "failed", "not a list"
     bad.write_text(json.dumps(doc))
-    with pytest.raises(io.InputError, match="list of strings"):
-        io.check_params_status(bad, force=True)
+    with pytest.raises(InputError, match="list of strings"):
+        params_verdict.check_params_status(bad, force=True)
 
 
 # -- hydroarc tune ------------------------------------------------------------------------
@@ -115,7 +117,8 @@ def test_tune_builds_its_truth_plant_from_the_model_block(tmp_path):
                         model={"valve_order": 2, "n_substeps": 4, "delay_samples": 1})
     cfg = truth_config(path)
     assert (cfg.valve_order, cfg.n_substeps) == (2, 4)
-    assert truth_config(None) == TRUTH_CONFIG and truth_config(io.load_params()) == TRUTH_CONFIG
+    assert truth_config(None) == TRUTH_CONFIG
+    assert truth_config(plant_files.load_params()) == TRUTH_CONFIG
 
     from tuning.config import OptimiserConfig, ScenarioConfig, ValidationConfig
     from tuning.tune import run_tuning
@@ -136,12 +139,12 @@ class _FailedIdent:
     status, reasons, warnings, std_errors = "failed", REASONS, [], {}
 
     def __init__(self):
-        self.params = io.load_params()
+        self.params = plant_files.load_params()
 
     def save(self, path):
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        io.save_params(path, self.params, status=self.status, reasons=self.reasons)
+        plant_files.save_params(path, self.params, status=self.status, reasons=self.reasons)
 
     def write_report(self, out_dir):
         Path(out_dir).mkdir(parents=True, exist_ok=True)
@@ -199,10 +202,10 @@ def test_pipeline_with_force_tunes_on_a_failed_identification(tmp_path, monkeypa
 def test_model_block_to_plant_config(tmp_path):
     path = _params_file(tmp_path, "warning", [], model={"valve_order": 2, "n_substeps": 6,
                                                         "delay_samples": 1})
-    assert io.model_block(path) == {"valve_order": 2, "n_substeps": 6, "delay_samples": 1}
-    cfg = io.plant_config_from_params(path)
+    assert plant_files.model_block(path) == {"valve_order": 2, "n_substeps": 6, "delay_samples": 1}
+    cfg = plant_files.plant_config_from_params(path)
     assert (cfg.valve_order, cfg.n_substeps) == (2, 6)
-    assert io.plant_config_from_params(None) == PlantConfig()
+    assert plant_files.plant_config_from_params(None) == PlantConfig()
     for bad, field in (({"valve_order": 3}, "model.valve_order"),
                        ({"n_substeps": 0}, "model.n_substeps"),
                        ({"valve_order": 1.5}, "model.valve_order"),
@@ -210,8 +213,8 @@ def test_model_block_to_plant_config(tmp_path):
                        ({"n_substeps": float("nan")}, "model.n_substeps"),
                        ({"valve_order": "2"}, "model.valve_order")):
         p = _params_file(tmp_path, None, model=bad, name="bad.json")
-        with pytest.raises(io.InputError) as e:
-            io.plant_config_from_params(p)
+        with pytest.raises(InputError) as e:
+            plant_files.plant_config_from_params(p)
         assert e.value.field == field
 
 

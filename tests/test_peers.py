@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 import hydroarc_jax  # noqa: F401  (float64)
-from hydroarc_jax import io, sensors
+from hydroarc_jax import plant_files, sensors
 from hydroarc_jax.params import SensorParams
 from hydroarc_jax.plant import PlantConfig
 from hydroarc_jax.rollout import rollout
@@ -30,7 +30,7 @@ PAYLOADS = (0.0, 15.0, 45.0)
 
 
 def _jax_batch(payloads, duration=None):
-    params = io.load_params()
+    params = plant_files.load_params()
     ctrl, s0, x_ref = build("arc1", "fast-p2p", params, duration=duration)
     T = x_ref.shape[0]
     keys = jax.random.split(jax.random.PRNGKey(7), len(payloads))

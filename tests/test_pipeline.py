@@ -10,7 +10,7 @@ except ModuleNotFoundError:  # pragma: no cover - requires-python is 3.10
     tomllib = None
 
 from hydroarc.cli import main
-from hydroarc_jax.io import data_path
+from hydroarc_jax.jsonfiles import data_path
 
 
 def test_pipeline_bad_input_exits_2_and_writes_nothing(tmp_path, capsys):

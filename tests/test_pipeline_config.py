@@ -8,7 +8,7 @@ import pytest
 
 from hydroarc.cli import main
 from hydroarc.pipeline_config import CONFIG_FILE, PipelineConfig
-from hydroarc_jax import io
+from hydroarc_jax import gains_files, jsonfiles, plant_files
 
 
 class _TuningCalled(Exception):
@@ -19,7 +19,7 @@ class _Ident:
     status, reasons, warnings, std_errors = "ok", [], [], {}
 
     def save(self, path):
-        io.save_params(path, io.load_params())
+        plant_files.save_params(path, plant_files.load_params())
 
     def write_report(self, folder):
         pass
@@ -55,36 +55,36 @@ def _run(calls, **kw):
 
 def test_defaults_start_from_the_paper_gains_and_judge_against_the_start(tmp_path, stubbed):
     got = _run(stubbed, out_dir=tmp_path / "p")
-    paper = str(io.data_path("gains_arc_paper.json"))
+    paper = str(jsonfiles.data_path("gains_arc_paper.json"))
     assert got["init"] == paper and got["val"].reference_gains == paper
     # the bundled tuned gains are never a hidden start; the one derived candidate is the
     # start itself with the standstill schedule on, and it says so
     (gains, label), = got["candidates"]
     assert "standstill schedule" in label and float(gains.gamma_hold) == 0.05
-    paper_gains = io.load_gains(paper, "arc1")[1]
-    assert io.gains_document("arc1", gains._replace(gamma_hold=1.0)) == \
-        io.gains_document("arc1", paper_gains)
+    paper_gains = gains_files.load_gains(paper, "arc1")[1]
+    assert gains_files.gains_document("arc1", gains._replace(gamma_hold=1.0)) == \
+        gains_files.gains_document("arc1", paper_gains)
     assert got["scen"].payloads_kg == (0.0, 7.5, 22.5, 37.5, 45.0)  # the gate's grid
     cfg = PipelineConfig.load(tmp_path / "p" / CONFIG_FILE)
     assert cfg.init == paper and cfg.reference == paper and cfg.candidates == ()
     assert cfg.payloads_kg == (0.0, 7.5, 22.5, 37.5, 45.0) and cfg.schedule_start is True
-    assert cfg.logs == (str(io.data_dir() / "logs"),)
+    assert cfg.logs == (str(jsonfiles.data_dir() / "logs"),)
 
 
 def test_every_argument_reaches_the_run(tmp_path, stubbed):
     spec = tmp_path / "acc.json"
-    doc = json.loads(io.data_path("acceptance.json").read_text())
+    doc = json.loads(jsonfiles.data_path("acceptance.json").read_text())
     doc["standstill"]["hold_u_std_max_V"] = 0.3
     spec.write_text(json.dumps(doc))
-    tuned = str(io.data_path("gains_arc1_tuned.json"))
+    tuned = str(jsonfiles.data_path("gains_arc1_tuned.json"))
     got = _run(stubbed, out_dir=tmp_path / "p", init_gains=tuned,
-               reference_gains=io.data_path("gains_arc_paper.json"), candidates=[tuned],
+               reference_gains=jsonfiles.data_path("gains_arc_paper.json"), candidates=[tuned],
                acceptance=spec, iterations=7, popsize=6, sigma0=0.2, cma_seed=5,
                tuned=["kp", "k2s"], payloads_kg=[0.0, 45.0], seeds=2,
                experiments=["fast-p2p"], horizon_s=2.0, horizons="")
     assert got["init"] == tuned and got["candidates"] == [(tuned, tuned)]  # no schedule:
     # the start already runs it
-    assert got["val"].reference_gains == str(io.data_path("gains_arc_paper.json"))
+    assert got["val"].reference_gains == str(jsonfiles.data_path("gains_arc_paper.json"))
     o, s = got["opt"], got["scen"]
     assert (o.iterations, o.popsize, o.sigma0, o.seed, o.tuned) == (7, 6, 0.2, 5, ("kp", "k2s"))
     assert o.limits.hold_u_std_V == pytest.approx(0.9 * 0.3)  # derived from --accept
@@ -94,16 +94,17 @@ def test_every_argument_reaches_the_run(tmp_path, stubbed):
 
 
 def test_in_memory_gains_are_saved_so_the_config_names_files(tmp_path, stubbed):
-    gains = io.load_gains(io.data_path("gains_arc1_tuned.json"), "arc1")[1]
+    gains = gains_files.load_gains(jsonfiles.data_path("gains_arc1_tuned.json"), "arc1")[1]
     got = _run(stubbed, out_dir=tmp_path / "p", init_gains=gains)
     assert got["init"] == str((tmp_path / "p" / "inputs" / "init_gains.json").resolve())
-    again = io.load_gains(got["init"], "arc1")[1]
-    assert io.gains_document("arc1", again) == io.gains_document("arc1", gains)
+    again = gains_files.load_gains(got["init"], "arc1")[1]
+    assert gains_files.gains_document("arc1", again) == gains_files.gains_document("arc1", gains)
 
 
 def test_the_written_config_repeats_the_run(tmp_path, stubbed):
     first = _run(stubbed, out_dir=tmp_path / "a", iterations=3, sigma0=0.17,
-                 payloads_kg=[0.0, 7.5, 45.0], candidates=[io.data_path("gains_arc1_tuned.json")])
+                 payloads_kg=[0.0, 7.5, 45.0],
+                 candidates=[jsonfiles.data_path("gains_arc1_tuned.json")])
     written = PipelineConfig.load(tmp_path / "a" / CONFIG_FILE)
     second = _run(stubbed, config=tmp_path / "a" / CONFIG_FILE, out_dir=tmp_path / "b")
     for k in ("controller", "init"):
@@ -183,7 +184,7 @@ def test_the_report_separates_training_feasibility_and_held_out(tmp_path):
     from tuning.tune import TuneResult
     from tuning.validate import ValidationReport
 
-    paper = io.load_gains(io.data_path("gains_arc_paper.json"), "arc1")[1]
+    paper = gains_files.load_gains(jsonfiles.data_path("gains_arc_paper.json"), "arc1")[1]
     val = ValidationReport(validated=True, reasons=[], loss_tuned=2.5, loss_initial=2.7,
                            tuned={}, initial={}, change={},
                            acceptance={"summary": {"chatter": {"checked": 3, "failed": 0}}})

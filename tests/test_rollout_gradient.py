@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from hydroarc_jax import io
+from hydroarc_jax import plant_files
 from hydroarc_jax.simulate import default_gains
 from tuning.gain_space import gains_from_theta
 from tuning.loss import batch_loss, make_batch
@@ -17,7 +17,7 @@ NAMES = ("kp", "k2s", "k3s", "gamma1", "gamma2")
 
 
 def _problem(horizon_s=0.3):
-    params = io.load_params()
+    params = plant_files.load_params()
     batch, _ = make_batch(params, ["fast-p2p", "sine"], [0.0, 30.0], [0], [{}], horizon_s)
     base = default_gains("arc1").as_arrays()
     theta0 = jnp.log(jnp.asarray([gain_value(base, n) for n in NAMES]))

@@ -169,7 +169,10 @@ print('RESULT', rc, 'jax' in sys.modules, 'matplotlib' in sys.modules)
 
 #: Modules the JAX-free paths stand on (export, the parsers, settings): each must import
 #: without JAX, so that a regression names the module that brought JAX back.
-JAX_FREE_MODULES = ("hydroarc_jax.params", "hydroarc_jax.io", "hydroarc_jax.export",
+JAX_FREE_MODULES = ("hydroarc_jax.params", "hydroarc_jax.errors", "hydroarc_jax.jsonfiles",
+                    "hydroarc_jax.plant_files", "hydroarc_jax.gains_files",
+                    "hydroarc_jax.params_verdict", "hydroarc_jax.input_limits",
+                    "hydroarc_jax.export",
                     "hydroarc_jax.reference", "hydroarc_jax.experiments",
                     "hydroarc_jax.controllers", "hydroarc_jax.controllers.registry",
                     "hydroarc_jax.controllers.scaling", "hydroarc_jax.compare",

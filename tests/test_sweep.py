@@ -12,14 +12,15 @@ import numpy as np
 import pytest
 
 import hydroarc_jax  # noqa: F401  (float64)
-from hydroarc_jax import io, plant, sensors
+from hydroarc_jax import gains_files, plant, plant_files, sensors
+from hydroarc_jax.errors import InputError
 from hydroarc.cli import main
+from hydroarc_jax import parallel
 from hydroarc_jax.controllers import make_controller
 from hydroarc_jax.experiments import get_experiment
 from hydroarc_jax.params import ArcGains, SensorParams
 from hydroarc_jax.plant import PlantConfig
 from hydroarc_jax.rollout import Metrics, rollout_jit
-from hydroarc_jax import parallel
 from tuning import sweep as sw
 
 # -- parsing and checks (no simulation) --------------------------------------------------
@@ -51,37 +52,37 @@ def test_grid_spec_is_inclusive_linspace():
     ("kp=5:inf:3", "not finite"),
 ])
 def test_bad_grid_specs(spec, fragment):
-    with pytest.raises(io.InputError, match=None) as e:
+    with pytest.raises(InputError, match=None) as e:
         sw.parse_grid_spec(spec, "arc1")
     assert fragment in str(e.value)
 
 
 def test_bad_fixed_and_names_per_controller():
-    with pytest.raises(io.InputError, match="valid names: Kp, Ki, Kd, Kvff, Kaff, wf"):
+    with pytest.raises(InputError, match="valid names: Kp, Ki, Kd, Kvff, Kaff, wf"):
         sw.parse_fixed_spec("kp=19", "pid")  # ARC name on the PID
-    with pytest.raises(io.InputError, match="must be > 0"):
+    with pytest.raises(InputError, match="must be > 0"):
         sw.parse_fixed_spec("k3s=0", "arc1")
-    with pytest.raises(io.InputError, match="name=value"):
+    with pytest.raises(InputError, match="name=value"):
         sw.parse_fixed_spec("k3s", "arc1")
-    with pytest.raises(io.InputError, match="both as a grid axis and as a fixed"):
+    with pytest.raises(InputError, match="both as a grid axis and as a fixed"):
         sw.check_grid("arc1", {"kp": np.array([1.0, 2.0])}, {"kp": 3.0})
-    with pytest.raises(io.InputError, match="grid is empty"):
+    with pytest.raises(InputError, match="grid is empty"):
         sw.check_grid("arc1", {}, {})
 
 
 def test_payload_range():
     assert sw.parse_payloads("0,15,30,45")[0] == [0.0, 15.0, 30.0, 45.0]
-    with pytest.raises(io.InputError, match="allow-payload-outside"):
+    with pytest.raises(InputError, match="allow-payload-outside"):
         sw.parse_payloads("0,60")
     vals, warnings = sw.parse_payloads("0,60", allow_outside=True)
     assert vals == [0.0, 60.0] and len(warnings) == 1 and "60" in warnings[0]
-    with pytest.raises(io.InputError, match=">= 0"):
+    with pytest.raises(InputError, match=">= 0"):
         sw.parse_payloads("-5", allow_outside=True)
-    with pytest.raises(io.InputError):
+    with pytest.raises(InputError):
         sw.parse_payloads("a,b")
-    with pytest.raises(io.InputError, match="unknown experiment"):
+    with pytest.raises(InputError, match="unknown experiment"):
         sw.check_experiments(["fast"])
-    with pytest.raises(io.InputError, match="valid: mean_max_error_m"):
+    with pytest.raises(InputError, match="valid: mean_max_error_m"):
         sw.check_rank_by("max_error", ["fast-p2p"])
 
 
@@ -179,7 +180,7 @@ def test_grid_points_match_independent_rollouts():
     """Each grid point's metrics equal a plain rollout of the same gains (the mapping of a
     column to a gain, gamma2 to gamma[1], payload and noise seed is right; the last chunk
     of 3 is padded, so the padding is exercised too)."""
-    params = io.load_params()
+    params = plant_files.load_params()
     grid = {"kp": np.array([10.0, 30.0]), "gamma2": np.array([0.0, 0.3])}
     payloads, seeds = [0.0, 45.0], [0, 3]
     pts = sw.grid_points(grid)
@@ -224,7 +225,7 @@ def test_cli_sweep_writes_csv_json_heatmap(tmp_path, capsys):
     assert doc["reference"]["values"]["kp"] == 19.0
     assert doc["reference"]["metrics"]["mean_max_error_m"] > 0
     assert (out / "heatmap_kp_k2s.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    name, g, gdoc = io.load_gains(out / "best_gains.json", "arc1")
+    name, g, gdoc = gains_files.load_gains(out / "best_gains.json", "arc1")
     assert gdoc["validated"] is False and float(g.kp) == best["gains"]["kp"] and g.k3s == 19.0
     assert not list(out.glob(".*.tmp"))
 

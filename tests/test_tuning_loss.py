@@ -8,7 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from hydroarc_jax import io, sensors
+from hydroarc_jax import gains_files, plant_files, sensors
 from hydroarc_jax.params import ArcGains, SensorParams
 from hydroarc_jax.rollout import Metrics
 from tuning.gain_space import GainSpace
@@ -16,7 +16,7 @@ from tuning.loss import (TRUTH_CONFIG, LossWeights, aggregate, batch_loss, make_
                          per_scenario_loss, perturbation_set)
 from tuning.tune import _value_and_grad
 
-PARAMS = io.load_params()
+PARAMS = plant_files.load_params()
 
 
 def _metrics(**kw):
@@ -165,7 +165,7 @@ def test_gain_space_rejects_bad_settings():
     with pytest.raises(ValueError, match="outside its bounds"):
         GainSpace.create("arc1", ArcGains(), ["kp"], {"kp": (30.0, 40.0)})
     with pytest.raises(ValueError, match="> 0"):  # Kd = 0 cannot start in log space
-        GainSpace.create("pid", io.load_gains(None, "pid")[1], ["Kd"])
+        GainSpace.create("pid", gains_files.load_gains(None, "pid")[1], ["Kd"])
     space = GainSpace.create("arc1", ArcGains(), ["kp", "gamma2"], {"kp": (5.0, 40.0)})
     g = space.to_gains(jnp.log(jnp.asarray([20.0, 0.5])))
     assert float(g.kp) == pytest.approx(20.0) and float(g.gamma[1]) == pytest.approx(0.5)

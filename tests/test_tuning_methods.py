@@ -13,7 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from hydroarc_jax import io
+from hydroarc_jax import gains_files, plant_files
 from hydroarc_jax.params import ArcGains
 from hydroarc_jax.rollout import Metrics
 from tuning.config import (CheckpointConfig, OptimiserConfig, ScenarioConfig, ValidationConfig,
@@ -28,7 +28,7 @@ from tuning.tune import CHECKPOINT_FILE, run_tuning
 
 from conftest import write_tiny_acceptance
 
-PARAMS = io.load_params()
+PARAMS = plant_files.load_params()
 TINY = ScenarioConfig(experiments=("fast-p2p",), payloads_kg=(0.0,), seeds=(1,),
                       perturbations=({},), horizon_s=0.3)
 POP = 4
@@ -172,8 +172,8 @@ def test_cma_never_returns_worse_than_its_start(tmp_path):
     r = run_tuning("arc1", None, None, TINY, opt, CheckpointConfig(None),
                    ValidationConfig(enabled=False), progress=False)
     assert r.provenance["kept_start"] is True and r.best_iteration == -1
-    assert io.gains_document("arc1", r.gains) == io.gains_document(
-        "arc1", io.load_gains(None, "arc1")[1])
+    assert gains_files.gains_document("arc1", r.gains) == gains_files.gains_document(
+        "arc1", gains_files.load_gains(None, "arc1")[1])
     assert r.final_loss == pytest.approx(r.initial_loss, rel=1e-12)
     assert r.feasible  # the start meets the limits; no candidate of the generation did
 
@@ -324,7 +324,7 @@ def test_pareto_front_pick_and_repick(tmp_path):
     paths = write_pareto_outputs(res, tmp_path / "front", "min-error", plot=True)
     for key in ("csv", "md", "png", "json", "gains"):
         assert paths[key].is_file(), key
-    _, gains, doc = io.load_gains(paths["gains"], "arc1")
+    _, gains, doc = gains_files.load_gains(paths["gains"], "arc1")
     assert doc["provenance"]["pareto_point"]["index"] == lo.index
     idx, path = pick_from_dir(tmp_path / "front", "min-chatter")
     assert idx == pick(res, "min-chatter").index
@@ -360,7 +360,7 @@ import hydroarc_jax
 from hydroarc_jax.parallel import configure_cpu_devices, batch_mesh
 configure_cpu_devices(2)
 import jax
-from hydroarc_jax import io
+from hydroarc_jax import gains_files, plant_files
 from hydroarc_jax.params import ArcGains
 from tuning.config import ScenarioConfig
 from tuning.gain_space import GainSpace
@@ -376,7 +376,8 @@ out = {}
 for name, devs in (("two", jax.devices()), ("one", jax.devices()[:1])):
     row = []
     for sc in (scen, grouped):
-        p = TuningProblem.create("arc1", io.load_params(), space, sc, devices=devs, block=3)
+        p = TuningProblem.create("arc1", plant_files.load_params(), space, sc, devices=devs,
+                                 block=3)
         th = space.initial_theta()
         ev = p.evaluate(np.stack([th, th + 0.05, th - 0.05]))  # 3 rows over 2 devices: padded
         (v, aux), g = p.value_and_grad(th, np.ones(p.cset.size), 10.0)  # 3 scenarios: padded

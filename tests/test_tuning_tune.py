@@ -12,7 +12,7 @@ import math
 import numpy as np
 import pytest
 
-from hydroarc_jax import io
+from hydroarc_jax import gains_files, jsonfiles
 from hydroarc.cli import main
 from hydroarc_jax.params import ArcGains
 from tuning.acceptance import AcceptanceSpec
@@ -105,7 +105,7 @@ def test_the_gate_judges_against_the_reference_gains(spec_file):
     from tuning.tune import run_tuning
 
     start = ArcGains(gamma_hold=0.05)
-    ref = io.data_path("gains_arc_paper.json")
+    ref = jsonfiles.data_path("gains_arc_paper.json")
     scen = ScenarioConfig(experiments=("fast-p2p",), payloads_kg=(0.0,), seeds=(1,),
                           perturbations=({},), horizon_s=0.3)
     opt = OptimiserConfig(method="cma", iterations=1, popsize=4)
@@ -117,14 +117,14 @@ def test_the_gate_judges_against_the_reference_gains(spec_file):
                                progress=False)
     assert runs["ref"].provenance["reference_gains"] == str(ref)
     assert runs["init"].provenance["reference_gains"] == "the initial gains"
-    by_hand = validate("arc1", runs["ref"].gains, io.load_gains(ref, "arc1")[1],
+    by_hand = validate("arc1", runs["ref"].gains, gains_files.load_gains(ref, "arc1")[1],
                        experiments=["fast-p2p"], acceptance=spec_file)
     assert runs["ref"].validation.loss_initial == by_hand.loss_initial
     assert runs["init"].validation.loss_initial != runs["ref"].validation.loss_initial
     # the result carries the gains the gate judged against (the pipeline's comparison uses
     # them instead of loading the file again)
     np.testing.assert_array_equal(np.asarray(runs["ref"].reference_gains.gamma),
-                                  io.load_gains(ref, "arc1")[1].gamma)
+                                  gains_files.load_gains(ref, "arc1")[1].gamma)
     assert float(runs["ref"].reference_gains.gamma_hold) == 1.0
     assert float(runs["init"].reference_gains.gamma_hold) == 0.05  # the start
 
@@ -140,7 +140,7 @@ def test_cli_end_to_end(tmp_path, capsys, spec_file):
     assert "acceptance" in text and "criteria pass" in text
     for name in ("gains.json", "history.csv", "validation.json", "tuning.png", CHECKPOINT_FILE):
         assert (out / name).is_file(), name
-    name, gains, doc = io.load_gains(out / "gains.json", "arc1")
+    name, gains, doc = gains_files.load_gains(out / "gains.json", "arc1")
     assert name == "arc1" and isinstance(doc["validated"], bool)
     prov = doc["provenance"]
     for key in ("params_file", "params_sha256", "scenarios", "objective", "seeds", "iterations",
@@ -149,7 +149,7 @@ def test_cli_end_to_end(tmp_path, capsys, spec_file):
         assert key in prov, key
     assert prov["method"] == "cma" and prov["iterations"] == 3
     assert prov["params_sha256"] == __import__("hashlib").sha256(
-        io.data_path("plant_params.json").read_bytes()).hexdigest()
+        jsonfiles.data_path("plant_params.json").read_bytes()).hexdigest()
     val = json.loads((out / "validation.json").read_text())
     assert val["validated"] == doc["validated"] and "fast-p2p" in val["tuned"]
     assert val["acceptance"]["passed"] == doc["validated"]
@@ -229,7 +229,7 @@ def test_cli_bad_input_exit_2_nothing_written(tmp_path, capsys, extra, needle):
 
 
 def test_cli_bad_files_exit_2(tmp_path, capsys):
-    doc = json.loads(io.data_path("plant_params.json").read_text())
+    doc = json.loads(jsonfiles.data_path("plant_params.json").read_text())
     del doc["params"]["beta_e"]
     bad_params = tmp_path / "params.json"
     bad_params.write_text(json.dumps(doc))
@@ -237,7 +237,7 @@ def test_cli_bad_files_exit_2(tmp_path, capsys):
     assert main(TINY_CLI + ["--params", str(bad_params), "--out", str(out)]) == 2
     err = capsys.readouterr().err
     assert "beta_e" in err and "params.json" in err
-    g = json.loads(io.data_path("gains_arc_paper.json").read_text())
+    g = json.loads(jsonfiles.data_path("gains_arc_paper.json").read_text())
     g["gains"]["kp"] = -1.0
     bad_gains = tmp_path / "gains.json"
     bad_gains.write_text(json.dumps(g))

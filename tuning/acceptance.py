@@ -50,7 +50,8 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from hydroarc_jax import io
+from hydroarc_jax import jsonfiles, plant_files
+from hydroarc_jax.errors import InputError
 from hydroarc_jax.experiments import EXPERIMENT_NAMES, get_experiment
 from hydroarc_jax.params import PlantParams
 from hydroarc_jax.rollout import DIVERGED_CAUSES
@@ -125,9 +126,9 @@ class AcceptanceSpec:
     @classmethod
     def load(cls, path: str | Path | None = None) -> "AcceptanceSpec":
         """Read and check a spec file; None reads the bundled ``data/acceptance.json``.
-        Raises :class:`hydroarc_jax.io.InputError` naming the file and the field."""
-        p = Path(path) if path is not None else io.data_path(DEFAULT_ACCEPTANCE_FILE)
-        doc = io.read_json(p)
+        Raises :class:`hydroarc_jax.errors.InputError` naming the file and the field."""
+        p = Path(path) if path is not None else jsonfiles.data_path(DEFAULT_ACCEPTANCE_FILE)
+        doc = jsonfiles.read_json(p)
         return cls.from_dict(doc, p, source=str(path) if path is not None
                              else f"bundled default (data/{DEFAULT_ACCEPTANCE_FILE})")
 
@@ -138,11 +139,11 @@ class AcceptanceSpec:
                          "chatter", "saturation", "tracking", "improvement", "feasibility"},
                 required={"format", "version"})
         if doc["format"] != ACCEPTANCE_FORMAT:
-            raise io.InputError(f"expected {ACCEPTANCE_FORMAT!r}, got {doc['format']!r}",
-                                path, "format")
+            raise InputError(f"expected {ACCEPTANCE_FORMAT!r}, got {doc['format']!r}",
+                             path, "format")
         if doc["version"] != 1 or isinstance(doc["version"], bool):
-            raise io.InputError(f"unsupported version {doc['version']!r} (this build reads 1)",
-                                path, "version")
+            raise InputError(f"unsupported version {doc['version']!r} (this build reads 1)",
+                             path, "version")
         d = AcceptanceSpec()
         sc = r.section(doc, "scenarios", {"experiments", "payloads_kg", "seeds",
                                           "perturbations", "duration_s"})
@@ -179,8 +180,8 @@ class AcceptanceSpec:
         dt = d.tracking
         settled = tr.get("settled", dt.settled)
         if not isinstance(settled, bool):
-            raise io.InputError(f"expected true or false, got {settled!r}", path,
-                                "tracking.settled")
+            raise InputError(f"expected true or false, got {settled!r}", path,
+                             "tracking.settled")
         track = Tracking(
             settled=settled,
             max_error_rel_tol=r.number(tr, "tracking.max_error_rel_tol", dt.max_error_rel_tol,
@@ -234,7 +235,7 @@ class _Reader:
         self.path = path
 
     def err(self, msg, fieldname):
-        return io.InputError(msg, self.path, fieldname)
+        return InputError(msg, self.path, fieldname)
 
     def keys(self, obj, prefix, allowed, required=()):
         if not isinstance(obj, Mapping):
@@ -502,25 +503,11 @@ class AcceptanceReport:
             d = asdict(c)
             d["label"] = c.label
             crit.append(d)
-        return _json_safe({"passed": bool(self.passed), "source": self.source,
-                           "summary": self.summary(),
-                           "failed": [c.describe() for c in self.failed],
-                           "criteria": crit, "feasibility": self.feasibility,
-                           "cells": self.cells, "spec": self.spec})
-
-
-def _json_safe(obj):
-    """Non-finite floats (a limit that is not set, an infinite demand) become null: the
-    block goes into gains.json, which is strict JSON."""
-    if isinstance(obj, dict):
-        return {k: _json_safe(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_json_safe(v) for v in obj]
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    if isinstance(obj, np.generic):
-        return _json_safe(obj.item())
-    return obj
+        # strict JSON: a limit that is not set, an infinite demand become null
+        doc = {"passed": bool(self.passed), "source": self.source, "summary": self.summary(),
+               "failed": [c.describe() for c in self.failed], "criteria": crit,
+               "feasibility": self.feasibility, "cells": self.cells, "spec": self.spec}
+        return jsonfiles.to_jsonable(doc, nonfinite_as_null=True)
 
 
 def perturbation_label(pert: Mapping) -> str:
@@ -599,7 +586,7 @@ def evaluate_acceptance(spec: AcceptanceSpec, tuned_rows: Sequence[Mapping],
     experiments = sorted({k[0] for k in tuned}, key=EXPERIMENT_NAMES.index)
     payloads = sorted({k[1] for k in tuned})
     if feasibility is None:
-        params = params if params is not None else io.load_params()
+        params = params if params is not None else plant_files.load_params()
         feasibility = feasibility_table(experiments, payloads, params, spec.force_margin, Ts)
     feasible = {(f["experiment"], float(f["payload_kg"])): f["feasible"] for f in feasibility}
     err_max = "max_error_settled" if tr.settled else "max_error"

@@ -32,7 +32,7 @@ from dataclasses import dataclass
 import jax
 import numpy as np
 
-from hydroarc_jax import io
+from hydroarc_jax.errors import InputError
 from hydroarc_jax.rollout import Metrics
 
 from .sweep import evaluate_points, n_points, split_points
@@ -59,7 +59,7 @@ def _env_int(environ, name: str) -> int | None:
     try:
         return int(text)
     except ValueError:
-        raise io.InputError(f"must be an integer, got {text!r}", field=name) from None
+        raise InputError(f"must be an integer, got {text!r}", field=name) from None
 
 
 def config_from_args(args, environ=None) -> DistributedConfig:
@@ -71,21 +71,21 @@ def config_from_args(args, environ=None) -> DistributedConfig:
     i = args.process_id if args.process_id is not None else _env_int(environ, ENV_PROCESS_ID)
     given = [v is not None for v in (coordinator, n, i)]
     if any(given) and not all(given):
-        raise io.InputError(
+        raise InputError(
             "give all of coordinator address, process count and process id (flags or "
             f"{ENV_COORDINATOR}/{ENV_NUM_PROCESSES}/{ENV_PROCESS_ID}), or none of them for "
             "JAX's cluster detection", field="--distributed")
     if coordinator is not None:
         host, sep, port = coordinator.rpartition(":")
         if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
-            raise io.InputError(f"expected HOST:PORT, got {coordinator!r}", field="--coordinator")
+            raise InputError(f"expected HOST:PORT, got {coordinator!r}", field="--coordinator")
     if n is not None and n < 1:
-        raise io.InputError(f"must be >= 1, got {n}", field="--num-processes")
+        raise InputError(f"must be >= 1, got {n}", field="--num-processes")
     if i is not None and not 0 <= i < n:
-        raise io.InputError(f"must be in 0 .. {n - 1}, got {i}", field="--process-id")
+        raise InputError(f"must be in 0 .. {n - 1}, got {i}", field="--process-id")
     timeout = int(getattr(args, "distributed_timeout", 300))
     if timeout < 1:
-        raise io.InputError(f"must be >= 1 s, got {timeout}", field="--distributed-timeout")
+        raise InputError(f"must be >= 1 s, got {timeout}", field="--distributed-timeout")
     return DistributedConfig(coordinator, n, i, timeout)
 
 

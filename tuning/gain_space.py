@@ -105,7 +105,7 @@ class GainSpace:
         return {n: get_gain(self.base, n) for n in self.names}
 
     def gains_numpy(self, theta):
-        """Gains with plain numpy/float leaves, ready for ``io.save_gains``."""
+        """Gains with plain numpy/float leaves, ready for ``gains_files.save_gains``."""
         import jax.numpy as jnp
 
         g = self.to_gains(jnp.asarray(theta))

@@ -32,7 +32,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 import hydroarc_jax
-from hydroarc_jax import io
+from hydroarc_jax import gains_files, jsonfiles, plant_files
 
 from .cma_search import cma_search, coordinate_stds
 from .config import (CheckpointConfig, OptimiserConfig, ScenarioConfig, ValidationConfig)
@@ -137,8 +137,8 @@ def pareto_front(controller: str = "arc1", params=None, init_gains=None,
     if len(values) < 2:
         raise ValueError("a Pareto front needs at least 2 limit values")
     config = truth_config(params)  # the params file's model block (valve order)
-    params, params_file, params_sha = io.resolve_params(params)
-    init_gains, init_source = io.resolve_gains(init_gains, controller)
+    params, params_file, params_sha = plant_files.resolve_params(params)
+    init_gains, init_source = gains_files.resolve_gains(init_gains, controller)
     opt = optimiser
     space = GainSpace.create(controller, init_gains, opt.tuned, opt.bounds_dict)
     # the problem's structure must have the swept constraint switched on
@@ -153,7 +153,7 @@ def pareto_front(controller: str = "arc1", params=None, init_gains=None,
     limits_k = [dataclasses.replace(base_limits, **{SWEEPS[kind]: v}) for v in values]
     scale_rows = np.stack([problem.scales_for(lim) for lim in limits_k])
     settings = {"controller": controller, "params_sha256": params_sha,
-                "init_gains": io.gains_document(controller, space.base)["gains"],
+                "init_gains": gains_files.gains_document(controller, space.base)["gains"],
                 "scenarios": scenarios.to_dict(), "optimiser": opt.to_dict(),
                 "sweep": [kind, list(values)], "iterations": opt.iterations,
                 "checkpoint_every": checkpoint.every, "pareto": True}
@@ -316,17 +316,17 @@ def write_pareto_outputs(result: ParetoResult, out_dir, rule: str | None = None,
         d = out / "points" / str(p.index)
         val = p.validation.to_dict() if p.validation is not None else None
         if val is not None:
-            io.write_atomic(d / "validation.json", io.dumps(val))
-        io.save_gains(d / "gains.json", result.controller, p.gains,
-                      provenance={**result.provenance, "pareto_point": _point_doc(p)},
-                      validated=p.validated, validation=val)
+            jsonfiles.write_atomic(d / "validation.json", jsonfiles.dumps(val))
+        gains_files.save_gains(d / "gains.json", result.controller, p.gains,
+                               provenance={**result.provenance, "pareto_point": _point_doc(p)},
+                               validated=p.validated, validation=val)
     rows = [p.row() for p in result.points]
     cols = list(rows[0])
     csv = ",".join(cols) + "\n" + "\n".join(
         ",".join(str(r.get(c, "")) if not isinstance(r.get(c), float) else repr(r[c])
                  for c in cols) for r in rows) + "\n"
     paths["csv"] = out / "pareto.csv"
-    io.write_atomic(paths["csv"], csv)
+    jsonfiles.write_atomic(paths["csv"], csv)
     picked = None
     err = None
     if rule is not None:
@@ -335,20 +335,20 @@ def write_pareto_outputs(result: ParetoResult, out_dir, rule: str | None = None,
         except ValueError as e:
             err = e
     paths["md"] = out / "pareto.md"
-    io.write_atomic(paths["md"], pareto_markdown(result, picked))
+    jsonfiles.write_atomic(paths["md"], pareto_markdown(result, picked))
     if plot:
         paths["png"] = out / "pareto.png"
-        io.write_atomic(paths["png"], pareto_figure_png(result, picked))
+        jsonfiles.write_atomic(paths["png"], pareto_figure_png(result, picked))
     doc = {"format": PARETO_FORMAT, "version": 1, "controller": result.controller,
            "initial": result.initial, "points": [_point_doc(p) for p in result.points],
            "provenance": result.provenance,
            "picked": None if picked is None else {"rule": rule, "index": picked.index}}
     paths["json"] = out / PARETO_FILE
-    io.write_atomic(paths["json"], io.dumps(doc))
+    jsonfiles.write_atomic(paths["json"], jsonfiles.dumps(doc))
     if picked is not None:
         src = out / "points" / str(picked.index) / "gains.json"
         paths["gains"] = out / "gains.json"
-        io.write_atomic(paths["gains"], src.read_text())
+        jsonfiles.write_atomic(paths["gains"], src.read_text())
     if err is not None:
         raise err
     return paths
@@ -369,9 +369,9 @@ def pick_from_dir(out_dir, rule: str) -> tuple:
                        doc.get("provenance", {}))
     p = pick(res, rule)
     target = out / "gains.json"
-    io.write_atomic(target, (out / "points" / str(p.index) / "gains.json").read_text())
+    jsonfiles.write_atomic(target, (out / "points" / str(p.index) / "gains.json").read_text())
     doc["picked"] = {"rule": rule, "index": p.index}
-    io.write_atomic(out / PARETO_FILE, io.dumps(doc))
+    jsonfiles.write_atomic(out / PARETO_FILE, jsonfiles.dumps(doc))
     return p.index, target
 
 

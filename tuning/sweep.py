@@ -43,8 +43,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from hydroarc_jax import io
+from hydroarc_jax import gains_files, plant_files
 from hydroarc_jax.controllers.registry import get_gain, set_gains
+from hydroarc_jax.errors import InputError
 from hydroarc_jax.parallel import batch_mesh, shard_vmap
 from hydroarc_jax.params import PlantParams, SensorParams
 from hydroarc_jax.plant import PlantConfig
@@ -262,8 +263,8 @@ def summarize(controller: str, grid: dict, fixed: dict, base_gains, points: dict
     """Aggregate raw metrics (possibly gathered from several processes) into a result."""
     metrics = aggregate(raw)
     if rank_by not in metrics:
-        raise io.InputError(f"unknown metric {rank_by!r}; valid: {', '.join(metrics)}",
-                            field="--rank-by")
+        raise InputError(f"unknown metric {rank_by!r}; valid: {', '.join(metrics)}",
+                         field="--rank-by")
     ref = {k: float(v[0]) for k, v in aggregate(reference_raw).items()}
     return SweepResult(
         controller=controller, grid={k: np.asarray(v, dtype=float) for k, v in grid.items()},
@@ -342,8 +343,8 @@ def sweep_grid(controller: str, grid: dict, fixed: dict | None = None,
     config, Ts, rank_by, duration = cfg.config, cfg.Ts, cfg.rank_by, cfg.duration
     allow_payload_outside = cfg.allow_payload_outside
     fixed = dict(fixed or {})
-    params = params if params is not None else io.load_params()
-    default_gains = io.load_gains(None, controller)[1]
+    params = params if params is not None else plant_files.load_params()
+    default_gains = gains_files.load_gains(None, controller)[1]
     base = base_gains if base_gains is not None else default_gains
     check_grid(controller, grid, fixed)
     payloads_kg = check_payloads(payloads_kg, allow_payload_outside)
@@ -351,7 +352,7 @@ def sweep_grid(controller: str, grid: dict, fixed: dict | None = None,
     check_rank_by(rank_by, experiments)
     seeds = [int(s) for s in seeds]
     if not seeds:
-        raise io.InputError("need at least one noise seed", field="--seeds")
+        raise InputError("need at least one noise seed", field="--seeds")
     base = apply_values(base, fixed)
     points = grid_points(grid)
     G = n_points(points)

@@ -1,6 +1,6 @@
 """Files of a finished sweep: ``sweep.csv``, ``sweep.json`` and heatmaps of 2-D slices.
 
-Everything is rendered in memory first and written with ``io.write_atomic`` at the end, so an
+Everything is rendered in memory first and written with ``jsonfiles.write_atomic`` at the end, so an
 error while plotting leaves no half-written output behind.
 """
 
@@ -10,12 +10,11 @@ import csv
 import datetime as _dt
 import io as _stdio
 import itertools
-import math
 from pathlib import Path
 
 import numpy as np
 
-from hydroarc_jax import __version__, io
+from hydroarc_jax import __version__, gains_files, jsonfiles
 
 from .sweep import SweepResult
 
@@ -27,16 +26,6 @@ HEATMAP_PANELS = (
 )
 #: At most this many axis pairs get a heatmap (a 5-D grid has 10 pairs).
 MAX_HEATMAPS = 10
-
-
-def _finite_or_none(obj):
-    if isinstance(obj, dict):
-        return {k: _finite_or_none(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_finite_or_none(v) for v in obj]
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    return obj
 
 
 def csv_text(res: SweepResult) -> str:
@@ -57,7 +46,7 @@ def json_document(res: SweepResult, params_file=None) -> dict:
     ratio = None
     if ref.get(res.rank_by, 0) > 0:
         ratio = float(res.metrics[res.rank_by][best]) / ref[res.rank_by]
-    gains_doc = io.gains_document(res.controller, res.best_gains())
+    gains_doc = gains_files.gains_document(res.controller, res.best_gains())
     doc = {
         "format": "hydroarc.sweep", "version": 1,
         "controller": res.controller,
@@ -83,7 +72,7 @@ def json_document(res: SweepResult, params_file=None) -> dict:
         "date": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
         "points": [res.row(i) for i in range(G)],
     }
-    return _finite_or_none(io.to_jsonable(doc))
+    return jsonfiles.to_jsonable(doc, nonfinite_as_null=True)
 
 
 def reference_label(controller: str) -> str:
@@ -202,19 +191,19 @@ def write_sweep_outputs(res: SweepResult, out_dir, params_file=None, plots: bool
     everything has been rendered). Returns the paths written."""
     out_dir = Path(out_dir)
     doc = json_document(res, params_file)
-    best_gains = io.gains_document(
+    best_gains = gains_files.gains_document(
         res.controller, res.best_gains(), validated=False,
         provenance={"source": "hydroarc sweep: best grid point by " + res.rank_by,
                     "params_file": str(params_file) if params_file else None,
                     "scenarios": doc["scenarios"], "metrics": doc["best"]["metrics"],
                     "note": "a sweep is not the validation gate: validate before export",
                     "hydroarc_version": __version__, "date": doc["date"]})
-    files = {"sweep.csv": csv_text(res), "sweep.json": io.dumps(doc),
-             "best_gains.json": io.dumps(best_gains)}
+    files = {"sweep.csv": csv_text(res), "sweep.json": jsonfiles.dumps(doc),
+             "best_gains.json": jsonfiles.dumps(best_gains)}
     if plots:
         files.update(heatmaps(res))
     paths = []
     for name, data in files.items():
-        io.write_atomic(out_dir / name, data)
+        jsonfiles.write_atomic(out_dir / name, data)
         paths.append(out_dir / name)
     return paths

@@ -1,5 +1,5 @@
 """The sweep's inputs: grid and fixed-value specs, payloads, experiments and the ranking
-metric, parsed and checked (every error an :class:`~hydroarc_jax.io.InputError` naming the
+metric, parsed and checked (every error an :class:`~hydroarc_jax.errors.InputError` naming the
 flag), and the sweep's defaults.
 
 No JAX import: ``hydroarc sweep`` checks its whole command line before JAX starts. The
@@ -10,8 +10,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from hydroarc_jax import io
+from hydroarc_jax import input_limits
 from hydroarc_jax.controllers.registry import CONTROLLER_NAMES, gain_names, gain_specs
+from hydroarc_jax.errors import InputError
 from hydroarc_jax.experiments import EXPERIMENT_NAMES
 from hydroarc_jax.params import PAYLOAD_RANGE_KG
 
@@ -23,8 +24,8 @@ DEFAULT_RANK_BY = "mean_max_error_m"
 def sweep_names(controller: str) -> tuple:
     """The scalar gain names a grid or a fixed value may use for ``controller``."""
     if controller not in CONTROLLER_NAMES:
-        raise io.InputError(f"unknown controller {controller!r}; valid: "
-                            f"{', '.join(CONTROLLER_NAMES)}", field="controller")
+        raise InputError(f"unknown controller {controller!r}; valid: "
+                         f"{', '.join(CONTROLLER_NAMES)}", field="controller")
     return gain_names(controller)
 
 
@@ -36,18 +37,18 @@ def linspace_axis(start: float, stop: float, count: int) -> np.ndarray:
 def _check_name(controller: str, name: str, what: str):
     valid = sweep_names(controller)
     if name not in valid:
-        raise io.InputError(f"unknown gain {name!r} for {controller}; valid names: "
-                            f"{', '.join(valid)}", field=what)
+        raise InputError(f"unknown gain {name!r} for {controller}; valid names: "
+                         f"{', '.join(valid)}", field=what)
 
 
 def _check_value(controller: str, name: str, v: float, what: str):
     if not np.isfinite(v):
-        raise io.InputError(f"{name} = {v!r} is not finite", field=what)
+        raise InputError(f"{name} = {v!r} is not finite", field=what)
     if gain_specs(controller)[name].zero_ok:
         if v < 0:
-            raise io.InputError(f"{name} must be >= 0, got {v!r}", field=what)
+            raise InputError(f"{name} must be >= 0, got {v!r}", field=what)
     elif not v > 0:
-        raise io.InputError(f"{name} must be > 0 (gains are positive), got {v!r}", field=what)
+        raise InputError(f"{name} must be > 0 (gains are positive), got {v!r}", field=what)
 
 
 def _split_spec(text: str, controller: str, what: str, expected: str) -> tuple[str, str]:
@@ -56,7 +57,7 @@ def _split_spec(text: str, controller: str, what: str, expected: str) -> tuple[s
     name, sep, rest = text.partition("=")
     name = name.strip()
     if not sep:
-        raise io.InputError(f"expected {expected}", field=what)
+        raise InputError(f"expected {expected}", field=what)
     _check_name(controller, name, what)
     return name, rest
 
@@ -67,16 +68,16 @@ def parse_grid_spec(text: str, controller: str) -> tuple[str, np.ndarray]:
     name, rng = _split_spec(text, controller, what, "name=start:stop:count, e.g. kp=5:40:8")
     parts = rng.split(":")
     if len(parts) != 3:
-        raise io.InputError("expected name=start:stop:count, e.g. kp=5:40:8", field=what)
+        raise InputError("expected name=start:stop:count, e.g. kp=5:40:8", field=what)
     try:
         start, stop = float(parts[0]), float(parts[1])
     except ValueError:
-        raise io.InputError(f"start and stop must be numbers, got {parts[0]!r}, {parts[1]!r}",
-                            field=what) from None
+        raise InputError(f"start and stop must be numbers, got {parts[0]!r}, {parts[1]!r}",
+                         field=what) from None
     try:
         count = int(parts[2])
     except ValueError:
-        raise io.InputError(f"count must be an integer, got {parts[2]!r}", field=what) from None
+        raise InputError(f"count must be an integer, got {parts[2]!r}", field=what) from None
     return name, validated_axis(controller, name, start, stop, count, what)
 
 
@@ -87,12 +88,12 @@ def validated_axis(controller: str, name: str, start: float, stop: float, count:
     for v in (start, stop):
         _check_value(controller, name, v, what)
     if count < 2:
-        raise io.InputError(f"empty range: count must be >= 2, got {count} "
-                            f"(use --fixed {name}=VALUE for one value)", field=what)
+        raise InputError(f"empty range: count must be >= 2, got {count} "
+                         f"(use --fixed {name}=VALUE for one value)", field=what)
     if not start < stop:
         kind = "empty" if start == stop else "reversed"
-        raise io.InputError(f"{kind} range: start {start!r} must be < stop {stop!r}",
-                            field=what)
+        raise InputError(f"{kind} range: start {start!r} must be < stop {stop!r}",
+                         field=what)
     return linspace_axis(start, stop, count)
 
 
@@ -103,7 +104,7 @@ def parse_fixed_spec(text: str, controller: str) -> tuple[str, float]:
     try:
         v = float(val)
     except ValueError:
-        raise io.InputError(f"value must be a number, got {val!r}", field=what) from None
+        raise InputError(f"value must be a number, got {val!r}", field=what) from None
     _check_value(controller, name, v, what)
     return name, v
 
@@ -111,13 +112,13 @@ def parse_fixed_spec(text: str, controller: str) -> tuple[str, float]:
 def check_grid(controller: str, grid: dict, fixed: dict) -> None:
     """Validate names and values of a grid and its fixed values (raises InputError)."""
     if not grid:
-        raise io.InputError("the grid is empty: give at least one --grid name=start:stop:count",
-                            field="grid")
+        raise InputError("the grid is empty: give at least one --grid name=start:stop:count",
+                         field="grid")
     for name, axis in grid.items():
         _check_name(controller, name, f"grid {name}")
         axis = np.asarray(axis, dtype=float)
         if axis.ndim != 1 or axis.size < 1:
-            raise io.InputError("a grid axis must be a non-empty 1-D array", field=f"grid {name}")
+            raise InputError("a grid axis must be a non-empty 1-D array", field=f"grid {name}")
         for v in axis:
             _check_value(controller, name, float(v), f"grid {name}")
     for name, v in fixed.items():
@@ -125,36 +126,36 @@ def check_grid(controller: str, grid: dict, fixed: dict) -> None:
         _check_value(controller, name, float(v), f"fixed {name}")
     both = sorted(set(grid) & set(fixed))
     if both:
-        raise io.InputError(f"{both} given both as a grid axis and as a fixed value",
-                            field="fixed")
+        raise InputError(f"{both} given both as a grid axis and as a fixed value",
+                         field="fixed")
 
 
 def parse_payloads(text: str, allow_outside: bool = False) -> tuple[list[float], list[str]]:
     """Parse ``0,15,30,45`` (kg). Returns (payloads, warnings); the checks are
-    :func:`hydroarc_jax.io.check_payloads`."""
+    :func:`hydroarc_jax.input_limits.check_payloads`."""
     try:
         vals = [float(t) for t in text.split(",") if t.strip()]
     except ValueError:
-        raise io.InputError(f"expected comma-separated numbers in kg, got {text!r}",
-                            field="--payloads-kg") from None
+        raise InputError(f"expected comma-separated numbers in kg, got {text!r}",
+                         field="--payloads-kg") from None
     lo, hi = PAYLOAD_RANGE_KG
     return check_payloads(vals, allow_outside), [
         f"payload {v:g} kg is outside the arm's {lo:g}..{hi:g} kg"
-        for v in io.payloads_outside_rating(vals)]
+        for v in input_limits.payloads_outside_rating(vals)]
 
 
 def check_payloads(vals, allow_outside: bool = False) -> list[float]:
-    return io.check_payloads(vals, allow_outside)
+    return input_limits.check_payloads(vals, allow_outside)
 
 
 def check_experiments(names) -> list[str]:
     names = list(names)
     if not names:
-        raise io.InputError("no experiments given", field="--experiments")
+        raise InputError("no experiments given", field="--experiments")
     for n in names:
         if n not in EXPERIMENT_NAMES:
-            raise io.InputError(f"unknown experiment {n!r}; valid: {', '.join(EXPERIMENT_NAMES)}",
-                                field="--experiments")
+            raise InputError(f"unknown experiment {n!r}; valid: {', '.join(EXPERIMENT_NAMES)}",
+                             field="--experiments")
     return names
 
 
@@ -179,6 +180,6 @@ def metric_names(experiments) -> list:
 def check_rank_by(rank_by: str, experiments) -> str:
     valid = metric_names(experiments)
     if rank_by not in valid:
-        raise io.InputError(f"unknown metric {rank_by!r}; valid: {', '.join(valid)}",
-                            field="--rank-by")
+        raise InputError(f"unknown metric {rank_by!r}; valid: {', '.join(valid)}",
+                         field="--rank-by")
     return rank_by

@@ -39,7 +39,6 @@ from __future__ import annotations
 
 import dataclasses
 import datetime as _dt
-import hashlib
 import json
 import math
 from dataclasses import dataclass, field
@@ -53,7 +52,8 @@ import numpy as np
 import optax
 
 import hydroarc_jax
-from hydroarc_jax import io
+from hydroarc_jax import gains_files, jsonfiles, plant_files
+from hydroarc_jax.errors import InputError
 from hydroarc_jax.controllers.registry import get_gain
 from hydroarc_jax.params import PlantParams, SensorParams
 from hydroarc_jax.plant import PlantConfig
@@ -81,7 +81,8 @@ EXTENSIBLE = ("iterations", "polish_iterations", "checkpoint_every")
 
 @dataclass
 class TuneResult:
-    """What :func:`run_tuning` returns. ``gains`` are ready for ``hydroarc_jax.io.save_gains``."""
+    """What :func:`run_tuning` returns. ``gains`` are ready for
+    :func:`hydroarc_jax.gains_files.save_gains`."""
 
     controller: str
     gains: object
@@ -173,7 +174,7 @@ def _fingerprint(settings: dict) -> str:
     keep = {k: v for k, v in settings.items() if k not in EXTENSIBLE}
     if isinstance(keep.get("optimiser"), dict):
         keep["optimiser"] = {k: v for k, v in keep["optimiser"].items() if k not in EXTENSIBLE}
-    return hashlib.sha256(json.dumps(keep, sort_keys=True, default=str).encode()).hexdigest()
+    return jsonfiles.sha256_bytes(json.dumps(keep, sort_keys=True, default=str).encode())
 
 
 class Checkpointer:
@@ -189,15 +190,16 @@ class Checkpointer:
         if resume:
             if not self.path.exists():
                 raise ValueError(f"--resume: no checkpoint at {self.path}")
-            doc = io.read_json(self.path, "tuning checkpoint")  # InputError: file, line, field
+            # InputError: file, line, field
+            doc = jsonfiles.read_json(self.path, "tuning checkpoint")
             if doc.get("format") != CHECKPOINT_FORMAT:
                 raise ValueError(f"{self.path} is not a tuning checkpoint")
             if doc.get("version") != CHECKPOINT_VERSION:
                 raise ValueError(f"{self.path} is a version {doc.get('version')} checkpoint; "
                                  f"this release resumes version {CHECKPOINT_VERSION} only")
             if not isinstance(doc.get("fingerprint"), str):
-                raise io.InputError("has no 'fingerprint' (not written by this tuner, or edited); "
-                                    "start without --resume", self.path, "fingerprint")
+                raise InputError("has no 'fingerprint' (not written by this tuner, or edited); "
+                                 "start without --resume", self.path, "fingerprint")
             if doc.get("fingerprint") != fingerprint:
                 raise ValueError(f"{self.path} was written with other settings (plant, "
                                  "scenarios, gains, method, objective, limits or optimiser); "
@@ -216,7 +218,7 @@ class Checkpointer:
 
     def save(self, name: str, data: dict):
         self.doc[name] = data
-        io.write_atomic(self.path, json.dumps(self.doc, allow_nan=True))
+        jsonfiles.write_atomic(self.path, json.dumps(self.doc, allow_nan=True))
 
 
 def _flatten_state(opt_state):
@@ -282,22 +284,22 @@ def adam_search(step: Callable, theta0, clip: Callable, iterations: int,
             al = ALState.from_dict(sec["al"])
             history = list(sec["history"])
         except (KeyError, TypeError, ValueError, IndexError, AttributeError) as e:
-            raise io.InputError(f"incomplete or malformed {section!r} section ({type(e).__name__}: "
-                                f"{e}); delete it or start without --resume", checkpoint.path,
-                                section) from None
+            raise InputError(f"incomplete or malformed {section!r} section ({type(e).__name__}: "
+                             f"{e}); delete it or start without --resume", checkpoint.path,
+                             section) from None
         for name, ok in (("iteration", start >= 0), ("skipped", skipped >= 0),
                          ("scale", math.isfinite(scale) and 0.0 < scale <= 1.0),
                          ("history", all(isinstance(r, dict) for r in history))):
             if not ok:  # a negative iteration ran "forever", a NaN scale poisoned theta
-                raise io.InputError(f"{name} is out of range or malformed; delete the section "
-                                    "or start without --resume", checkpoint.path,
-                                    f"{section}.{name}")
+                raise InputError(f"{name} is out of range or malformed; delete the section "
+                                 "or start without --resume", checkpoint.path,
+                                 f"{section}.{name}")
         for name, v in (("theta", theta), ("best_theta", best_theta), ("prev_theta", prev_theta)):
             if v is not None and (np.shape(v) != np.shape(theta0)
                                   or not np.all(np.isfinite(np.asarray(v, dtype=float)))):
-                raise io.InputError(f"{name} must be {np.size(theta0)} finite numbers, got "
-                                    f"{np.asarray(v).tolist()!r:.80}", checkpoint.path,
-                                    f"{section}.{name}")
+                raise InputError(f"{name} must be {np.size(theta0)} finite numbers, got "
+                                 f"{np.asarray(v).tolist()!r:.80}", checkpoint.path,
+                                 f"{section}.{name}")
 
     def save(done):
         checkpoint.save(section, {
@@ -422,7 +424,7 @@ def truth_config(params) -> PlantConfig:
     """The truth plant's configuration for a params argument: the file's ``model`` block
     (``hydroarc identify`` writes the valve order it selected) over :data:`TRUTH_CONFIG`;
     :data:`TRUTH_CONFIG` for in-memory params or the bundled plant."""
-    return io.plant_config_from_params(params, TRUTH_CONFIG)
+    return plant_files.plant_config_from_params(params, TRUTH_CONFIG)
 
 
 def _validation_kwargs(validation: ValidationConfig, weights, objective, sensor_params, Ts,
@@ -444,7 +446,7 @@ def reference_gains(validation: ValidationConfig, controller: str, initial):
     ``initial`` (the tuner's start) when that is None."""
     if validation.reference_gains is None:
         return initial, "the initial gains"
-    g, source = io.resolve_gains(validation.reference_gains, controller)
+    g, source = gains_files.resolve_gains(validation.reference_gains, controller)
     return g, source
 
 
@@ -494,8 +496,8 @@ def run_tuning(controller: str = "arc1", params: PlantParams | str | Path | None
 
     t_start = time.perf_counter()
     config = truth_config(params)  # before resolving: the file's model block
-    params, params_file, params_sha = io.resolve_params(params)
-    init_gains, init_source = io.resolve_gains(init_gains, controller)
+    params, params_file, params_sha = plant_files.resolve_params(params)
+    init_gains, init_source = gains_files.resolve_gains(init_gains, controller)
     opt = optimiser
     space = GainSpace.create(controller, init_gains, opt.tuned, opt.bounds_dict)
     Ts = scenarios.Ts
@@ -507,7 +509,7 @@ def run_tuning(controller: str = "arc1", params: PlantParams | str | Path | None
         cma_version = None
     settings = {
         "controller": controller, "params_sha256": params_sha,
-        "init_gains": io.gains_document(controller, space.base)["gains"],
+        "init_gains": gains_files.gains_document(controller, space.base)["gains"],
         "scenarios": scenarios.to_dict(), "optimiser": opt.to_dict(),
         "tuned": list(space.names),
         "bounds": {n: [lo, hi] for n, lo, hi in zip(space.names, space.lo, space.hi)},
@@ -550,9 +552,9 @@ def run_tuning(controller: str = "arc1", params: PlantParams | str | Path | None
     lo, hi = space.log_bounds()
     theta_start, start_fg, start_source = space.initial_theta(), None, "the initial gains"
     # a candidate is gains (pytree or path) or a (gains, description) pair
-    cand = [(io.resolve_gains(c[0], controller)[0], str(c[1]))
+    cand = [(gains_files.resolve_gains(c[0], controller)[0], str(c[1]))
             if isinstance(c, tuple) and not hasattr(c, "_fields")
-            else io.resolve_gains(c, controller) for c in candidates]
+            else gains_files.resolve_gains(c, controller) for c in candidates]
     if cand:
         thetas = np.stack([space.clip(np.log([max(float(get_gain(g, n)), 1e-300)
                                               for n in space.names])) for g, _ in cand])
@@ -764,18 +766,19 @@ def write_outputs(result: TuneResult, out_dir: str | Path, plot: bool = True) ->
     paths = {"gains": out / "gains.json", "history": out / "history.csv",
              "validation": out / "validation.json", "plot": out / "tuning.png"}
     val = result.validation.to_dict() if result.validation is not None else None
-    io.write_atomic(paths["validation"], io.dumps(val if val is not None else {"validated": False,
-                                                   "reasons": ["validation skipped"]}))
-    io.write_atomic(paths["history"], history_csv(result.history, list(result.tuned)))
+    if val is None:
+        val = {"validated": False, "reasons": ["validation skipped"]}
+    jsonfiles.write_atomic(paths["validation"], jsonfiles.dumps(val))
+    jsonfiles.write_atomic(paths["history"], history_csv(result.history, list(result.tuned)))
     if plot:
         from .plots import tuning_figure_png
 
-        io.write_atomic(paths["plot"], tuning_figure_png(result))
+        jsonfiles.write_atomic(paths["plot"], tuning_figure_png(result))
     else:
         paths.pop("plot")
-    io.save_gains(paths["gains"], result.controller, result.gains,
-                  provenance=result.provenance, validated=result.validated,
-                  validation=val)
+    gains_files.save_gains(paths["gains"], result.controller, result.gains,
+                           provenance=result.provenance, validated=result.validated,
+                           validation=val)
     return paths
 
 

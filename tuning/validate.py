@@ -34,12 +34,12 @@ from typing import Sequence
 import jax
 import numpy as np
 
-from hydroarc_jax import io
+from hydroarc_jax import jsonfiles, plant_files
 from hydroarc_jax.experiments import EXPERIMENT_NAMES
 from hydroarc_jax.params import PlantParams, SensorParams
 from hydroarc_jax.plant import PlantConfig
 
-from .acceptance import (AcceptanceReport, AcceptanceSpec, _json_safe, evaluate_acceptance,
+from .acceptance import (AcceptanceReport, AcceptanceSpec, evaluate_acceptance,
                          feasibility_table, metric_rows)
 from .config import HELDOUT_PAYLOADS_KG  # noqa: F401  (re-exported; held-out payloads)
 from .loss import (TRUTH_CONFIG, LossWeights, aggregate, make_batch, per_scenario_loss,
@@ -119,7 +119,7 @@ class ValidationReport:
     acceptance: dict = field(default_factory=dict)
 
     def to_dict(self) -> dict:
-        return _json_safe(asdict(self))  # strict JSON: a NaN relative change becomes null
+        return jsonfiles.to_jsonable(asdict(self), nonfinite_as_null=True)  # NaN -> null
 
 
 def _rel(a, b):
@@ -160,7 +160,7 @@ def validate(controller: str, tuned_gains, initial_gains, params: PlantParams | 
     over ``experiments`` (the tuner's); it must improve by the spec's margin.
     ``acceptance``: an :class:`AcceptanceSpec`, a spec file, or None for the bundled default.
     """
-    params = params if params is not None else io.load_params()
+    params = params if params is not None else plant_files.load_params()
     spec = resolve_acceptance(acceptance)
     sc = spec.scenarios
     exps = _union(sc.experiments, experiments)

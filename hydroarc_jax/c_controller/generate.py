@@ -41,7 +41,9 @@ from .. import __version__
 from ..controllers import SC3, SC4, controller_spec, make_controller
 from ..controllers.arc_valve import VALVE_VARIANTS
 from ..controllers.arc import scaled_model
-from ..io import InputError, gains_from_dict, write_atomic
+from ..errors import InputError
+from ..gains_files import gains_from_dict
+from ..jsonfiles import write_atomic
 from ..params import ArcGains, PlantParams, SensorParams
 from ..reference import discretize, filter_matrices
 from .jaxpr_to_c import real_literal, translate

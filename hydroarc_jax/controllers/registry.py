@@ -1,8 +1,8 @@
 """One vocabulary for controllers and their gains.
 
-Every layer that names a controller or a gain (the gains files in :mod:`hydroarc_jax.io`, the
-tuner's gain space, the sweep, the exports and the CLI) reads it from here, so adding a gain
-or a controller is one edit in this file.
+Every layer that names a controller or a gain (the gains files in
+:mod:`hydroarc_jax.gains_files`, the tuner's gain space, the sweep, the exports and the CLI)
+reads it from here, so adding a gain or a controller is one edit in this file.
 
 A *gain name* is a scalar: a field of the gains pytree (``kp``, ``Kvff``) or one entry of a
 vector field (``gamma3`` is ``ArcGains.gamma[2]``, the adaptation rate of theta3). Names,

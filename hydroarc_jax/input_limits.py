@@ -1,7 +1,9 @@
-"""Every limit on user input, in one place, each with its reason.
+"""Every limit on user input, in one place, each with its reason, and the checks of flags
+against them.
 
 The CLI and the file readers check inputs against these bounds *before* any computation, and
-raise :class:`hydroarc_jax.io.InputError` (exit code 2) naming the flag or the file and field.
+raise :class:`hydroarc_jax.errors.InputError` (exit code 2) naming the flag or the file and
+field.
 The bounds are wide: they reject values that no real swing arm, valve or test rig has and that
 would make the numerics overflow, divide by zero or allocate without bound, not values that are
 merely unusual (a stiff oil that makes RK4 diverge is still accepted, and reported as a
@@ -14,6 +16,9 @@ check them.
 from __future__ import annotations
 
 import math
+
+from .errors import InputError, shown
+from .params import PAYLOAD_RANGE_KG
 
 # -- time -----------------------------------------------------------------------------------
 
@@ -122,3 +127,89 @@ def check_range(value: float, lo: float, hi: float, what: str, reason: str = "")
         return None
     why = f" ({reason})" if reason else ""
     return f"{what} = {value!r} is outside {lo:g} .. {hi:g}{why}"
+
+
+# -- scenario inputs -----------------------------------------------------------------------
+
+def check_payloads(values, allow_outside: bool = False, field: str = "--payloads-kg") -> list:
+    """Payloads in kg, checked against the arm's rating :data:`PAYLOAD_RANGE_KG`.
+
+    Negative or non-finite payloads are always an error; payloads outside the rating are an
+    error unless ``allow_outside`` (the caller then warns). Returns a list of floats.
+    """
+    vals = [float(v) for v in values]
+    if not vals:
+        raise InputError("no payloads given", field=field)
+    lo, hi = PAYLOAD_RANGE_KG
+    hard_lo, hard_hi = PAYLOAD_HARD_RANGE_KG
+    for v in vals:
+        if not math.isfinite(v) or v < 0:
+            raise InputError(f"payload {v!r} kg must be finite and >= 0", field=field)
+        if not hard_lo <= v <= hard_hi:
+            raise InputError(f"payload {v:g} kg is outside {hard_lo:g}..{hard_hi:g} kg, the "
+                             f"limit even with --allow-payload-outside (10x the arm's rating: "
+                             f"the point-mass inertia model describes no real load beyond)",
+                             field=field)
+        if not lo <= v <= hi and not allow_outside:
+            raise InputError(f"payload {v:g} kg is outside {lo:g}..{hi:g} kg (the arm's "
+                             f"rating); pass --allow-payload-outside to use it anyway",
+                             field=field)
+    return vals
+
+
+def payloads_outside_rating(values) -> list:
+    """The payloads of ``values`` outside the rated range (for a warning)."""
+    lo, hi = PAYLOAD_RANGE_KG
+    return [float(v) for v in values if not lo <= float(v) <= hi]
+
+
+# -- checks of flags against these limits, before any computation ------------------------
+
+def check_duration(value, field: str = "--duration", allow_none: bool = True):
+    """A simulated duration in s within :data:`MIN_DURATION_S` ..
+    :data:`MAX_DURATION_S`; returns it as a float (or None when allowed)."""
+    if value is None and allow_none:
+        return None
+    lo, hi = MIN_DURATION_S, MAX_DURATION_S
+    try:
+        v = float(value)
+    except (TypeError, ValueError, OverflowError):
+        raise InputError(f"expected a duration in seconds, got {shown(value)}", field=field) from None
+    if not (math.isfinite(v) and lo <= v <= hi):
+        raise InputError(f"must be {lo:g} .. {hi:g} s, got {shown(value)} (at least ten 1 ms "
+                         f"control periods; at most ten minutes at 1 kHz)", field=field)
+    return v
+
+
+def check_seed(value, field: str = "--seed") -> int:
+    """A noise seed within :data:`SEED_RANGE` (32 bits: every generator takes it)."""
+    lo, hi = SEED_RANGE
+    if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
+        raise InputError(f"must be an integer {lo} .. {hi} (a 32-bit seed), got "
+                         f"{shown(value)}", field=field)
+    return value
+
+
+def check_count(value, field: str, hi: int, lo: int = 1, reason: str = "") -> int:
+    """An integer count lo .. hi (seeds, iterations, grid points, chunk sizes)."""
+    if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
+        why = f" ({reason})" if reason else ""
+        raise InputError(f"must be an integer {lo} .. {hi}{why}, got {shown(value)}",
+                         field=field)
+    return value
+
+
+def check_control_period(value, path=None, field: str = "--ts") -> float:
+    """A control period Ts in s within :data:`TS_RANGE_S`."""
+    lo, hi = TS_RANGE_S
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise InputError(f"expected a number of seconds, got {shown(value)}", path, field)
+    try:
+        v = float(value)
+    except OverflowError:
+        v = math.inf
+    if not (math.isfinite(v) and lo <= v <= hi):
+        raise InputError(f"the control period must be {lo:g} .. {hi:g} s, got {shown(value)} "
+                         f"(beyond, the reference filter's discretisation underflows or is "
+                         f"meaningless)", path, field)
+    return v

@@ -1,0 +1,122 @@
+"""Gains files (``gains.json``): validation on load for each controller of the registry, and
+saving.
+
+A gains file::
+
+    {"format": "hydroarc.gains", "version": 1, "controller": "arc1",
+     "gains": {"kp": 19, "k2s": 19, "k3s": 19, "gamma": [0.01, 0.15, 0, 0, 0, 0], ...}}
+
+Every value is checked on load: a missing, unknown, negative or non-finite gain raises
+:class:`~hydroarc_jax.errors.InputError` naming the file and the field.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+from . import input_limits as limits
+from .controllers.registry import ARC_VECTOR_FIELDS, CONTROLLER_NAMES, CONTROLLERS, gain_specs
+from .errors import InputError, check_in_range, finite_number
+from .jsonfiles import data_path, dumps, read_json, write_atomic
+from .params import N_THETA
+
+GAINS_FORMAT = "hydroarc.gains"
+DEFAULT_GAINS_FILES = {name: c.default_gains_file for name, c in CONTROLLERS.items()}
+
+
+#: Gain fields added after version 1 of the gains format; a file without them gets the
+#: gains pytree's default (the paper's law: the adaptation schedule off).
+OPTIONAL_GAIN_FIELDS = ("gamma_hold", "v_adapt")
+
+
+def gains_from_dict(controller: str, values: dict, path="<dict>"):
+    """Validate a gains mapping for ``controller`` (a name of the controller registry)."""
+    spec = CONTROLLERS[controller]
+    cls = spec.gains_type
+    arc = spec.family == "arc"
+    # Scalar fields that must be > 0 (the rest must be >= 0), from the registry.
+    positive = {g.field for g in gain_specs(controller).values() if not g.zero_ok}
+    known = cls._fields
+    unknown = sorted(set(values) - set(known))
+    if unknown:
+        raise InputError(f"unknown gain(s) {unknown}; valid for {controller}: {', '.join(known)}",
+                         path, unknown[0])
+    out = {}
+    for name in known:
+        if name not in values and name in OPTIONAL_GAIN_FIELDS:
+            # added after version 1 of the gains format: a file that predates them means
+            # the law it was written for (the defaults are the paper's)
+            values = {**values, name: cls._field_defaults[name]}
+        if name not in values:
+            raise InputError("missing", path, name)
+        if arc and name in ARC_VECTOR_FIELDS:
+            vec = values[name]
+            if not isinstance(vec, list) or len(vec) != N_THETA:
+                raise InputError(f"expected a list of {N_THETA} numbers", path, name)
+            out[name] = tuple(finite_number(v, path, f"{name}[{i}]") for i, v in enumerate(vec))
+            if name == "gamma" and min(out[name]) < 0:
+                raise InputError("adaptation rates must be >= 0", path, name)
+        else:
+            v = finite_number(values[name], path, name)
+            if name in positive and not v > 0:
+                raise InputError(f"must be > 0, got {v!r}", path, name)
+            if v < 0:
+                raise InputError(f"must be >= 0, got {v!r}", path, name)
+            if name == "wf":
+                check_in_range(v, path, name, *limits.WF_RANGE,
+                             "the reference filter's bandwidth, rad/s")
+            if name == "gamma_hold" and v > 1.0:
+                raise InputError(f"must be in [0, 1] (a share of the adaptation rates), got "
+                                 f"{v!r}", path, name)
+            out[name] = v
+    g = cls(**out)
+    if arc:
+        lo, hi, t0 = np.array(g.theta_min), np.array(g.theta_max), np.array(g.theta0)
+        for i in range(N_THETA):
+            if not lo[i] <= t0[i] <= hi[i]:
+                raise InputError(f"theta0[{i}] = {t0[i]} is outside [theta_min, theta_max] = "
+                                 f"[{lo[i]}, {hi[i]}]", path, "theta0")
+        if lo[0] <= 0 or lo[2] <= 0:
+            raise InputError("theta_min[0] and theta_min[2] must be > 0 (they divide)", path, "theta_min")
+    return g
+
+
+def load_gains(path=None, controller: str = "arc1"):
+    """Load a gains file. Returns (controller name, gains, document). ``None`` loads the
+    bundled default for ``controller`` (the paper's ARC set, the classical PID set)."""
+    path = Path(path) if path is not None else data_path(DEFAULT_GAINS_FILES[controller])
+    doc = read_json(path)
+    name = doc.get("controller", controller)
+    if name not in CONTROLLER_NAMES:
+        raise InputError(f"unknown controller {name!r}; valid: {', '.join(CONTROLLER_NAMES)}",
+                         path, "controller")
+    if name != controller and CONTROLLERS[name].gains_type is not CONTROLLERS[controller].gains_type:
+        raise InputError(f"gains are for {name!r}, not for {controller!r}", path, "controller")
+    if "gains" not in doc or not isinstance(doc["gains"], dict):
+        raise InputError("missing the 'gains' object", path, "gains")
+    return name, gains_from_dict(controller, doc["gains"], path), doc
+
+
+def gains_document(controller: str, gains, **extra) -> dict:
+    values = {k: (list(map(float, np.atleast_1d(v))) if np.ndim(v) else float(v))
+              for k, v in gains._asdict().items()}
+    doc = {"format": GAINS_FORMAT, "version": 1, "controller": controller, "gains": values}
+    doc.update(extra)
+    return doc
+
+
+def save_gains(path, controller: str, gains, **extra) -> None:
+    write_atomic(path, dumps(gains_document(controller, gains, **extra)))
+
+
+def resolve_gains(gains, controller: str) -> tuple:
+    """``(gains, source)`` from a gains pytree, a gains.json path or None (the bundled
+    default of ``controller``)."""
+    if gains is None or isinstance(gains, (str, os.PathLike)):
+        source = str(gains) if gains is not None else "bundled default"
+        return load_gains(gains, controller)[1], source
+    return gains, "in-memory gains"
+
