@@ -416,9 +416,9 @@ def test_another_period_than_the_judged_one_is_refused_unless_forced(tmp_path, c
     default; --ts 0.001 is refused (exit 2, nothing written) and with --force the export is
     marked not validated and forced."""
     g = tmp_path / "tuned.json"
-    io.save_gains(g, "arc1", ArcGains(), validated=True,
-                  provenance={"params_file": "bundled default (data/plant_params.json)",
-                              "scenarios": {"Ts": 2e-3}})
+    gains_files.save_gains(g, "arc1", ArcGains(), validated=True,
+                           provenance={"params_file": "bundled default (data/plant_params.json)",
+                                       "scenarios": {"Ts": 2e-3}})
     out = tmp_path / ("x.json" if fmt == "json" else "x.h")
     assert main(["export", str(g), "--format", fmt, "--out", str(out)]) == 0
     text = out.read_text()
@@ -449,9 +449,9 @@ def test_another_period_than_the_judged_one_is_refused_unless_forced(tmp_path, c
 
 def test_c_controller_at_another_period_is_refused_unless_forced(tmp_path, capsys):
     g = tmp_path / "tuned.json"
-    io.save_gains(g, "arc1", ArcGains(), validated=True,
-                  provenance={"params_file": "bundled default (data/plant_params.json)",
-                              "scenarios": {"Ts": 1e-3}})
+    gains_files.save_gains(g, "arc1", ArcGains(), validated=True,
+                           provenance={"params_file": "bundled default (data/plant_params.json)",
+                                       "scenarios": {"Ts": 1e-3}})
     out = tmp_path / "ctrl"
     assert main(["export", str(g), "--format", "c-controller", "--out", str(out), "--ts",
                  "0.004"]) == 2
