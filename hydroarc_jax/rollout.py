@@ -24,12 +24,14 @@ Besides the whole-run metrics the carry accumulates:
   default the final standstill of the reference: from :data:`HOLD_SETTLE_S` after ``x_ref``
   last changes to the end; empty for a reference that never stops, such as the sine): the
   command's standard deviation, the true chamber pressures' peak-to-peak, the share of
-  (sample, adapted estimate) pairs at a projection bound, and an oscillation detector: a bank
-  of Goertzel bins (:data:`OSC_FREQS_HZ`, 2 .. 20 Hz every 0.5 Hz) on the command over
-  consecutive 1 s segments of the window (:data:`OSC_SEGMENT_S`; Welch averaging, each
-  segment's mean removed exactly), giving the dominant sinusoidal amplitude (V, peak), its
-  frequency (parabolic interpolation between bins) and the median bin amplitude as the noise
-  floor. A window shorter than one segment gets the statistics but no spectrum.
+  (sample, adapted estimate) pairs at a projection bound, and an oscillation detector: the
+  DFT of the command at :data:`OSC_FREQS_HZ` (2 .. 20 Hz every 0.5 Hz) over consecutive 1 s
+  segments of the window (:data:`OSC_SEGMENT_S`; Welch averaging, each segment's mean
+  removed), giving the dominant sinusoidal amplitude (V, peak), its frequency (parabolic
+  interpolation between bins) and the median bin amplitude as the noise floor. A window
+  shorter than one segment gets the statistics but no spectrum. The detector is not part of
+  the per-step carry: the scan returns the command (one float per step) and
+  :func:`_spectrum` runs once afterwards.
 """
 
 from __future__ import annotations
@@ -112,13 +114,39 @@ def default_hold_window(x_ref, Ts: float, settle_s: float = HOLD_SETTLE_S):
     return last * Ts + settle_s, n * Ts
 
 
-def _osc_constants(Ts: float, L):
-    """Goertzel coefficients and each bin's Goertzel output for a segment of L ones (for the
-    mean removal); L may be traced."""
+def _spectrum(u, k_hold0, n_hold, Ts: float):
+    """(power per bin summed over the segments, number of segments, segment length L) of the
+    oscillation detector, from the recorded command ``u`` (n,) of the whole rollout.
+
+    The window's samples are ``u[k_hold0 : k_hold0 + n_hold]`` (k_hold0, n_hold traced). Its
+    consecutive whole segments of L = min(OSC_SEGMENT_S / Ts, n_hold) samples (none when L is
+    under OSC_MIN_SEGMENT_S / Ts; a partial last segment is dropped) each get their mean
+    removed and their DFT at :data:`OSC_FREQS_HZ`, one matrix product against a fixed
+    cosine/sine basis. Run once after the scan: the per-step loop only records u."""
+    n = u.shape[0]
+    L0 = int(round(OSC_SEGMENT_S / Ts))
+    nblk = max(n // L0, 1)  # at most this many segments (one when the window is short)
+    W = nblk * L0
+    L = jnp.minimum(float(L0), n_hold)
+    seg_ok = L >= round(OSC_MIN_SEGMENT_S / Ts)
+    L = jnp.where(seg_ok, L, 1.0)
+    nseg = jnp.where(seg_ok, jnp.floor(n_hold / L), 0.0)
+    # the window aligned to its first sample; the power of a segment's DFT does not depend
+    # on where its phase starts, so one basis over 0..L0-1 serves every segment
+    start = jnp.clip(k_hold0, 0.0, float(n)).astype(jnp.int32)
+    xw = jax.lax.dynamic_slice(jnp.concatenate([u, jnp.zeros(W, u.dtype)]), (start,), (W,))
+    # segments are L0 long, or one of L < L0: either way block i of L0 holds segment i only
+    valid = (jnp.arange(W) < nseg * L).reshape(nblk, L0)
+    xb = jnp.where(valid, xw.reshape(nblk, L0), 0.0)
+    mean = jnp.sum(xb, axis=1, keepdims=True) / L
+    xc = jnp.where(valid, xb - mean, 0.0)
     w = 2.0 * np.pi * np.asarray(OSC_FREQS_HZ) * Ts
-    # y[L-1] = exp(i w (L-1)) * sum_m x[m] exp(-i w m); for x = 1 in closed form
-    ones = (jnp.exp(1j * w * (L - 1.0)) - np.exp(-1j * w)) / (1.0 - np.exp(-1j * w))
-    return np.cos(w), np.sin(w), jnp.real(ones), jnp.imag(ones)
+    ph = np.arange(L0)[:, None] * w[None, :]
+    basis = np.concatenate([np.cos(ph), np.sin(ph)], axis=1)  # (L0, 2 nb)
+    y = jnp.dot(xc, basis, precision=jax.lax.Precision.HIGHEST)
+    nb = len(OSC_FREQS_HZ)
+    power = jnp.sum(y[:, :nb] ** 2 + y[:, nb:] ** 2, axis=0)
+    return power, nseg, L
 
 
 def _median(a):
@@ -127,33 +155,52 @@ def _median(a):
     return s[k // 2] if k % 2 else 0.5 * (s[k // 2 - 1] + s[k // 2])
 
 
-# accumulator layout
-(_SE2, _MAXE, _SER2, _MAXER, _MAXU, _NSAT, _P1MIN, _P1MAX, _P2MIN, _P2MAX, _LASTE, _DU2,
- _UPREV) = range(13)
+class _Acc(NamedTuple):
+    """Whole-run accumulators, one scalar each (a tuple of scalars rather than one array
+    updated with ``.at[i]``: the same arithmetic, but reverse mode then needs no scatter, pad
+    or dynamic-update-slice kernels per step)."""
+
+    se2: jnp.ndarray  # sum of e^2 (e = x - x1d)
+    maxe: jnp.ndarray  # max |e|
+    ser2: jnp.ndarray  # sum of e_ref^2 (e_ref = x - xLd)
+    maxer: jnp.ndarray  # max |e_ref|
+    maxu: jnp.ndarray  # max |u_V|
+    nsat: jnp.ndarray  # samples with |u_V| at the limit
+    p1min: jnp.ndarray
+    p1max: jnp.ndarray
+    p2min: jnp.ndarray
+    p2max: jnp.ndarray
+    laste: jnp.ndarray  # the last e
+    du2: jnp.ndarray  # sum of (u_V[k] - u_V[k-1])^2
+    uprev: jnp.ndarray  # the previous u_V
 
 
 def _init_acc(s0):
-    """The accumulators as a tuple of scalars (see :func:`_acc_update`)."""
     z = jnp.zeros(())
-    return (z, z, z, z, z, z, s0[P1], s0[P1], s0[P2], s0[P2], z, z, z)
+    return _Acc(z, z, z, z, z, z, s0[P1], s0[P1], s0[P2], s0[P2], z, z, z)
 
 
-def _acc_update(acc, **ops):
-    """A copy of the accumulator tuple with ``name=(op, value)`` applied, op one of "add",
-    "max", "min", "set"; names are the layout constants without the underscore.
+class _Hold(NamedTuple):
+    """Settled-error and hold-window accumulators (the spectrum is computed after the scan
+    from the recorded command, see :func:`_spectrum`)."""
 
-    Kept as a tuple of scalars rather than one array updated with ``.at[i]``: the same
-    arithmetic (so the same numbers), but reverse mode then needs no scatter, pad or
-    dynamic-update-slice kernels per step for the accumulators (issue 13: they were about a
-    fifth of the backward pass's time at batch 256).
-    """
-    acc = list(acc)
-    for name, (op, v) in ops.items():
-        i = globals()["_" + name]
-        a = acc[i]
-        acc[i] = (a + v if op == "add" else jnp.maximum(a, v) if op == "max"
-                  else jnp.minimum(a, v) if op == "min" else jnp.asarray(v, dtype=a.dtype))
-    return tuple(acc)
+    n: jnp.ndarray  # samples in the window
+    su: jnp.ndarray  # sum of u_V over the window
+    su2: jnp.ndarray  # sum of u_V^2
+    p1min: jnp.ndarray
+    p1max: jnp.ndarray
+    p2min: jnp.ndarray
+    p2max: jnp.ndarray
+    pin: jnp.ndarray  # sum over the window of the share of estimates at a bound
+    sse2: jnp.ndarray  # settled: sum of e^2
+    smaxe: jnp.ndarray  # settled: max |e|
+    sn: jnp.ndarray  # settled: samples
+
+
+def _init_hold():
+    big = jnp.inf
+    return _Hold(*(jnp.asarray(v, dtype=float) for v in
+                   (0.0, 0.0, 0.0, big, -big, big, -big, 0.0, 0.0, 0.0, 0.0)))
 
 
 #: Horizons above this many steps are checkpointed in chunks (see :func:`rollout`).
@@ -287,17 +334,6 @@ def _bounds_of(controller):
     return lo, hi, active
 
 
-# hold accumulator layout (without the spectrum bank)
-(_HN, _HSU, _HSU2, _HP1MIN, _HP1MAX, _HP2MIN, _HP2MAX, _HPIN, _HSEG, _HNSEG, _SSE2, _SMAXE,
- _SN) = range(13)
-
-
-def _init_hacc():
-    big = jnp.inf
-    return tuple(jnp.asarray(v, dtype=float) for v in
-                 (0.0, 0.0, 0.0, big, -big, big, -big, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
-
-
 def rollout(controller, truth: PlantParams, state0, x_ref, noise,
             sensor_params: SensorParams = SensorParams(), config: PlantConfig = PlantConfig(),
             record: bool = True, checkpoint: bool | str = False, hold=None,
@@ -323,9 +359,9 @@ def rollout(controller, truth: PlantParams, state0, x_ref, noise,
         batch can give each scenario its own); None: :func:`default_hold_window` of x_ref.
         ``(inf, inf)`` turns the window off.
       settle_s: start-up window excluded from the settled errors (s, traceable).
-      spectrum: run the oscillation detector's bin bank (111 more carry floats). None: on
-        unless ``checkpoint`` (the bank would multiply the memory reverse mode keeps per
-        step; the gradient tuner gets the cheap hold statistics without it).
+      spectrum: run the oscillation detector (:func:`_spectrum`: the scan also returns the
+        command, one float per step, and the detector runs once on it afterwards). None: on
+        unless ``checkpoint`` (the gradient tuner gets the cheap hold statistics without it).
 
     Returns (series or None, Metrics). Pure; jit and vmap it (see :func:`rollout_jit`).
     """
@@ -348,16 +384,9 @@ def rollout(controller, truth: PlantParams, state0, x_ref, noise,
     k_hold1 = jnp.ceil(jnp.asarray(hold[1], dtype=float) / Ts - 1e-6)
     k_settle = jnp.ceil(jnp.asarray(settle_s, dtype=float) / Ts - 1e-6)
     bounds = _bounds_of(controller)
-    # spectrum segment: 1 s, or the whole window when it is shorter (down to 0.5 s)
-    n_hold = jnp.clip(jnp.minimum(k_hold1, n) - k_hold0, 0.0, n)
-    L = jnp.minimum(jnp.round(OSC_SEGMENT_S / Ts), n_hold)
-    seg_ok = L >= jnp.round(OSC_MIN_SEGMENT_S / Ts)
-    L = jnp.where(seg_ok, L, 1.0)
-    cw, sw, one_re, one_im = _osc_constants(Ts, L)
-    nb = len(OSC_FREQS_HZ)
 
     def body(carry, inp):
-        s, sens, ctrl, acc, div_step, cause, hacc, bank = carry
+        s, sens, ctrl, acc, div_step, cause, hacc = carry
         k, ref, xld, nz = inp
         y, sens_new = sensors.measure(sens, s, nz, sp, Ts)
         u_raw, ctrl_new, _ = controller.step(ctrl, y, ref)
@@ -380,14 +409,15 @@ def rollout(controller, truth: PlantParams, state0, x_ref, noise,
 
         e = s[X] - ref[0]
         e_ref = s[X] - xld
-        du = u_V - acc[_UPREV]
-        acc = _acc_update(
-            acc, SE2=("add", e * e), MAXE=("max", jnp.abs(e)), SER2=("add", e_ref * e_ref),
-            MAXER=("max", jnp.abs(e_ref)), MAXU=("max", jnp.abs(u_V)),
-            NSAT=("add", (jnp.abs(u_V) >= 0.999 * u_max).astype(float)),
-            P1MIN=("min", s_new[P1]), P1MAX=("max", s_new[P1]), P2MIN=("min", s_new[P2]),
-            P2MAX=("max", s_new[P2]), LASTE=("set", e), DU2=("add", du * du),
-            UPREV=("set", u_V))
+        du = u_V - acc.uprev
+        acc = _Acc(
+            se2=acc.se2 + e * e, maxe=jnp.maximum(acc.maxe, jnp.abs(e)),
+            ser2=acc.ser2 + e_ref * e_ref, maxer=jnp.maximum(acc.maxer, jnp.abs(e_ref)),
+            maxu=jnp.maximum(acc.maxu, jnp.abs(u_V)),
+            nsat=acc.nsat + (jnp.abs(u_V) >= 0.999 * u_max).astype(float),
+            p1min=jnp.minimum(acc.p1min, s_new[P1]), p1max=jnp.maximum(acc.p1max, s_new[P1]),
+            p2min=jnp.minimum(acc.p2min, s_new[P2]), p2max=jnp.maximum(acc.p2max, s_new[P2]),
+            laste=e, du2=acc.du2 + du * du, uprev=u_V)
 
         # settled tracking error
         kf = k.astype(float)
@@ -396,53 +426,38 @@ def rollout(controller, truth: PlantParams, state0, x_ref, noise,
         inh = (kf >= k_hold0) & (kf < k_hold1)
         h = inh.astype(float)
         big = jnp.inf
-        hacc = _acc_update(
-            hacc, SSE2=("add", st * e * e), SMAXE=("max", st * jnp.abs(e)), SN=("add", st),
-            HN=("add", h), HSU=("add", h * u_V), HSU2=("add", h * u_V * u_V),
-            HP1MIN=("min", jnp.where(inh, s[P1], big)),
-            HP1MAX=("max", jnp.where(inh, s[P1], -big)),
-            HP2MIN=("min", jnp.where(inh, s[P2], big)),
-            HP2MAX=("max", jnp.where(inh, s[P2], -big)))
+        pin = hacc.pin
         if bounds is not None:
             lo, hi, active = bounds
             th = controller.estimates(ctrl)
             tol = 1e-9 * (hi - lo)
             at = ((th <= lo + tol) | (th >= hi - tol)).astype(float) * active
-            hacc = _acc_update(
-                hacc, HPIN=("add", h * jnp.sum(at) / jnp.maximum(jnp.sum(active), 1.0)))
-        if spectrum:
-            # Goertzel bank over 1 s segments of the window; a segment's power is added at its
-            # last sample, with the segment mean removed (DFT(u - mean) = DFT(u) - mean DFT(1)).
-            s1, s2, power = bank
-            g = u_V + 2.0 * cw * s1 - s2
-            seg_sum = hacc[_HSEG] + h * u_V
-            j = kf - k_hold0
-            last = inh & seg_ok & (jnp.mod(j, L) == L - 1)
-            fl = last.astype(float)
-            mean = seg_sum / L
-            yr = g - cw * s1 - mean * one_re
-            yi = sw * s1 - mean * one_im
-            power = power + fl * (yr * yr + yi * yi)
-            adv = (inh & ~last).astype(float)  # advance; keep outside; reset at a segment end
-            keep = 1.0 - h
-            bank = (adv * g + keep * s1, adv * s1 + keep * s2, power)
-            hacc = _acc_update(hacc, HSEG=("set", (1.0 - fl) * seg_sum), HNSEG=("add", fl))
+            pin = pin + h * jnp.sum(at) / jnp.maximum(jnp.sum(active), 1.0)
+        hacc = _Hold(
+            n=hacc.n + h, su=hacc.su + h * u_V, su2=hacc.su2 + h * u_V * u_V,
+            p1min=jnp.minimum(hacc.p1min, jnp.where(inh, s[P1], big)),
+            p1max=jnp.maximum(hacc.p1max, jnp.where(inh, s[P1], -big)),
+            p2min=jnp.minimum(hacc.p2min, jnp.where(inh, s[P2], big)),
+            p2max=jnp.maximum(hacc.p2max, jnp.where(inh, s[P2], -big)),
+            pin=pin, sse2=hacc.sse2 + st * e * e,
+            smaxe=jnp.maximum(hacc.smaxe, st * jnp.abs(e)), sn=hacc.sn + st)
 
-        out = None
+        row = None
         if record:
             th = controller.estimates(ctrl)
-            out = jnp.stack([k * Ts, s[X], s[V], s[P1], s[P2], s[XV], u_V, ref[0], xld,
+            row = jnp.stack([k * Ts, s[X], s[V], s[P1], s[P2], s[XV], u_V, ref[0], xld,
                              th[0], th[1], y[1]])
-        return (s_new, sens_new, ctrl_new, acc, div_step, cause, hacc, bank), out
+        # the detector's input: the command, one float per step (see _spectrum)
+        return (s_new, sens_new, ctrl_new, acc, div_step, cause, hacc), (
+            row, u_V if spectrum and not record else None)
 
     if stored:
         body = jax.checkpoint(body, prevent_cse=False,
                               policy=jax.checkpoint_policies.save_only_these_names(_SAVED))
     elif checkpoint:
         body = jax.checkpoint(body, prevent_cse=False)
-    bank0 = (jnp.zeros(nb),) * 3 if spectrum else ()
     carry0 = (state0, sens0, ctrl0, _init_acc(state0), jnp.array(-1), jnp.array(0),
-              _init_hacc(), bank0)
+              _init_hold())
     steps = jnp.arange(n)
     inputs = (steps, refs, x_ref, noise)
     chunk = _checkpoint_chunk(n) if checkpoint and not record else 1
@@ -452,53 +467,58 @@ def rollout(controller, truth: PlantParams, state0, x_ref, noise,
         # one per step (16 s at batch 256: about 1 GB less), for one more forward pass.
         # Same operations in the same order, so the same numbers.
         split = lambda a: a.reshape((n // chunk, chunk) + a.shape[1:])
-        run_chunk = jax.checkpoint(lambda c, xs: (jax.lax.scan(body, c, xs)[0], None),
-                                   prevent_cse=False)
-        (_, _, _, acc, div_step, cause, hacc, bank), series = jax.lax.scan(
-            run_chunk, carry0, jax.tree_util.tree_map(split, inputs))
+        run_chunk = jax.checkpoint(lambda c, xs: jax.lax.scan(body, c, xs), prevent_cse=False)
+        carry, (series, u_rec) = jax.lax.scan(run_chunk, carry0,
+                                              jax.tree_util.tree_map(split, inputs))
+        u_rec = None if u_rec is None else u_rec.reshape(n)
     else:
-        (_, _, _, acc, div_step, cause, hacc, bank), series = jax.lax.scan(body, carry0, inputs)
-    hold_m = _hold_metrics(hacc, bank, L, spectrum)
+        carry, (series, u_rec) = jax.lax.scan(body, carry0, inputs)
+    acc, div_step, cause, hacc = carry[3:]
+    if spectrum and record:
+        u_rec = series[:, RECORD_COLUMNS.index("u_V")]
+    n_hold = jnp.clip(jnp.minimum(k_hold1, n) - k_hold0, 0.0, n)
+    spec = _spectrum(u_rec, k_hold0, n_hold, Ts) if spectrum else None
     metrics = Metrics(
-        rms_error=safe_sqrt(acc[_SE2] / n, floor=1e-30),
-        max_error=acc[_MAXE],
-        final_error=jnp.abs(acc[_LASTE]),
-        rms_error_ref=safe_sqrt(acc[_SER2] / n, floor=1e-30),
-        max_error_ref=acc[_MAXER],
-        max_abs_u=acc[_MAXU],
-        saturation_fraction=acc[_NSAT] / n,
-        p1_min=acc[_P1MIN], p1_max=acc[_P1MAX], p2_min=acc[_P2MIN], p2_max=acc[_P2MAX],
+        rms_error=safe_sqrt(acc.se2 / n, floor=1e-30),
+        max_error=acc.maxe,
+        final_error=jnp.abs(acc.laste),
+        rms_error_ref=safe_sqrt(acc.ser2 / n, floor=1e-30),
+        max_error_ref=acc.maxer,
+        max_abs_u=acc.maxu,
+        saturation_fraction=acc.nsat / n,
+        p1_min=acc.p1min, p1_max=acc.p1max, p2_min=acc.p2min, p2_max=acc.p2max,
         diverged=div_step >= 0,
         diverged_step=div_step,
-        du_rms=safe_sqrt(acc[_DU2] / n, floor=1e-30),
+        du_rms=safe_sqrt(acc.du2 / n, floor=1e-30),
         diverged_cause=cause,
-        max_error_settled=hacc[_SMAXE],
-        rms_error_settled=safe_sqrt(hacc[_SSE2] / jnp.maximum(hacc[_SN], 1.0), floor=1e-30),
-        **hold_m,
+        max_error_settled=hacc.smaxe,
+        rms_error_settled=safe_sqrt(hacc.sse2 / jnp.maximum(hacc.sn, 1.0), floor=1e-30),
+        **_hold_metrics(hacc, spec),
     )
     return series, metrics
 
 
-def _hold_metrics(hacc, bank, L, spectrum: bool) -> dict:
-    """The hold_* fields of Metrics from the accumulators (all 0 for an empty window)."""
-    nh = hacc[_HN]
+def _hold_metrics(hacc: _Hold, spec) -> dict:
+    """The hold_* fields of Metrics from the accumulators and the detector's (power, number
+    of segments, segment length), or None without a spectrum (all 0 for an empty window)."""
+    nh = hacc.n
     has = nh > 0
     nsafe = jnp.maximum(nh, 1.0)
-    mean = hacc[_HSU] / nsafe
-    var = hacc[_HSU2] / nsafe - mean * mean
-    pp = lambda lo, hi: jnp.where(has, hacc[hi], 0.0) - jnp.where(has, hacc[lo], 0.0)
+    mean = hacc.su / nsafe
+    var = hacc.su2 / nsafe - mean * mean
+    pp = lambda lo, hi: jnp.where(has, hi, 0.0) - jnp.where(has, lo, 0.0)
     out = {
         "hold_samples": nh.astype(int),
         "hold_u_std": jnp.where(has, safe_sqrt(var, floor=1e-30), 0.0),
-        "hold_p1_pp": pp(_HP1MIN, _HP1MAX),
-        "hold_p2_pp": pp(_HP2MIN, _HP2MAX),
-        "hold_pinned_fraction": hacc[_HPIN] / nsafe,
+        "hold_p1_pp": pp(hacc.p1min, hacc.p1max),
+        "hold_p2_pp": pp(hacc.p2min, hacc.p2max),
+        "hold_pinned_fraction": hacc.pin / nsafe,
     }
-    if spectrum:
-        nseg = hacc[_HNSEG]
+    if spec is not None:
+        power, nseg, L = spec
         has_seg = nseg > 0
         L = jnp.where(has_seg, L, 1.0)
-        amp = 2.0 * safe_sqrt(bank[2] / jnp.maximum(nseg, 1.0), floor=1e-30) / L
+        amp = 2.0 * safe_sqrt(power / jnp.maximum(nseg, 1.0), floor=1e-30) / L
         b = jnp.argmax(amp)
         nb = amp.shape[0]
         a0 = amp[b]

@@ -192,3 +192,27 @@ def test_detector_on_a_known_tone(hz):
     short = run(0.5, (0.5, 0.9))
     assert int(short.hold_samples) == 400 and float(short.hold_osc_amp) == 0.0
     assert OSC_FREQS_HZ[0] == 2.0 and OSC_FREQS_HZ[-1] == 20.0
+
+
+@pytest.mark.parametrize("k0,n_hold,n_seg,L", [(123, 2500, 2, 1000), (40, 700, 1, 700),
+                                               (0, 3000, 3, 1000), (2600, 400, 0, 1)])
+def test_detector_power_equals_a_direct_welch_sum(k0, n_hold, n_seg, L):
+    """The detector after the scan (``rollout._spectrum``) against numpy: whole segments of
+    min(1 s, window) from the window's first sample, a partial last one dropped, each
+    segment's mean removed, |DFT|^2 at the bins summed over segments; nothing under 0.5 s."""
+    from hydroarc_jax.rollout import _spectrum
+
+    rng = np.random.default_rng(5)
+    n = 3000
+    u = 0.4 + 0.7 * np.sin(2 * np.pi * 7.3 * np.arange(n) * 1e-3) + rng.normal(0, 0.2, n)
+    power, nseg, L_got = jax.jit(_spectrum, static_argnums=3)(jnp.asarray(u), float(k0),
+                                                             float(n_hold), 1e-3)
+    assert float(nseg) == n_seg and float(L_got) == L
+    ref = np.zeros(len(OSC_FREQS_HZ))
+    m = np.arange(L)
+    for j in range(n_seg):
+        seg = u[k0 + j * L:k0 + (j + 1) * L]
+        seg = seg - seg.mean()
+        for i, f in enumerate(OSC_FREQS_HZ):
+            ref[i] += abs(np.sum(seg * np.exp(-2j * np.pi * f * 1e-3 * m))) ** 2
+    assert np.allclose(np.asarray(power), ref, rtol=1e-11, atol=1e-9 * max(ref.max(), 1.0))
