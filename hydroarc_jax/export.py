@@ -18,10 +18,12 @@ literals correctly; a test compiles the header and compares the bits with ``%a``
 gains.json -> export -> parse gives the same float64 values to the last bit.
 
 Gains that the tuner's validation gate did not pass (``"validated": true`` missing; the
-bundled paper gains have no flag), or whose acceptance block says they failed
-(``validation.acceptance.passed: false``, even beside ``"validated": true``), are refused
-unless ``force=True``; a forced export records ``validated = false`` and ``forced = true`` in
-every format.
+bundled paper gains have no flag), whose acceptance block says they failed
+(``validation.acceptance.passed: false``, even beside ``"validated": true``), or whose
+validation seal (:mod:`hydroarc_jax.seal`) does not match what is exported (a gain, the plant,
+Ts, the verdict changed since the gate judged them; no seal at all) are refused unless
+``force=True``; a forced export records ``validated = false`` and ``forced = true`` in every
+format.
 """
 
 from __future__ import annotations
@@ -38,7 +40,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from . import __version__, gains_files, jsonfiles, plant_files
+from . import __version__, gains_files, jsonfiles, params_verdict, plant_files, seal
 from .controllers.registry import CONTROLLER_NAMES, gain_specs, is_arc
 from .controllers.scaling import SC3, SC4, scaled_model
 from .errors import InputError
@@ -136,7 +138,7 @@ def _recorded_sha(prov: dict):
 
 
 def _plant_source(doc: dict, gains_path: Path, params_path):
-    """(PlantParams, description of where they came from, sha256 or None).
+    """(PlantParams, description of where they came from, sha256 or None, the file).
 
     ``provenance.params_file`` is either a path, or (as ``hydroarc tune`` writes it) a text
     starting with "bundled" for the bundled defaults; a recorded ``params_sha256`` must match
@@ -144,7 +146,8 @@ def _plant_source(doc: dict, gains_path: Path, params_path):
     """
     if params_path is not None:
         p = Path(params_path)
-        return plant_files.load_params(p), str(p), jsonfiles.sha256_file(p) if p.is_file() else None
+        return (plant_files.load_params(p), str(p),
+                jsonfiles.sha256_file(p) if p.is_file() else None, p)
     prov = doc.get("provenance") or {}
     prov = prov if isinstance(prov, dict) else {}
     ref = prov.get("params_file")
@@ -168,7 +171,7 @@ def _plant_source(doc: dict, gains_path: Path, params_path):
                          f"(its sha256 differs from the recorded one); pass --params to "
                          f"export against a file explicitly", gains_path,
                          "provenance.params_sha256")
-    return params, src, digest
+    return params, src, digest, p
 
 
 def _floats(a):
@@ -206,10 +209,11 @@ class ExportInputs(NamedTuple):
     source: dict
 
 
-#: Where a gains file records the period it was tuned and judged at, first found wins:
-#: the tuner's scenario settings (``hydroarc tune``), then the fields earlier files used.
-_PERIOD_FIELDS = (("provenance", "scenarios", "Ts"), ("Ts_s",), ("provenance", "Ts_s"),
-                  ("provenance", "Ts"))
+#: Where a gains file records the period it was tuned and judged at, first found wins: the
+#: gate's seal, the tuner's scenario settings (``hydroarc tune``), then the fields earlier
+#: files used.
+_PERIOD_FIELDS = (("validation", "seal", "judged", "Ts"), ("provenance", "scenarios", "Ts"),
+                  ("Ts_s",), ("provenance", "Ts_s"), ("provenance", "Ts"))
 
 
 def judged_period(doc: dict):
@@ -280,12 +284,36 @@ def load_for_export(gains_path, params_path=None, Ts: float | None = None,
                              f"(the export is then marked not validated)", gains_path,
                              judged_field)
         validated, ts_forced = False, True
-    params, params_src, params_sha = _plant_source(doc, gains_path, params_path)
+    params, params_src, params_sha, params_file = _plant_source(doc, gains_path, params_path)
+    # a plant whose identification failed is refused, as tune refuses it (FailedParamsError,
+    # exit 2) unless forced; then the export is not validated
+    params_warnings = params_verdict.check_params_status(params_file, force=force)
+    params_failed = params_verdict.params_status(params_file)[0] == "failed"
+    if params_failed:
+        validated = False
+    seal_changes = None
+    if validated:
+        # the verdict holds only for what the gate judged: recompute its seal from what is
+        # about to be exported
+        seal_changes = seal.check_seal(doc, gains_path, controller, gains, params,
+                                       plant_files.plant_structure_of(params_file), float(Ts))
+        if seal_changes:
+            validated = False
+            if not force:
+                raise InputError(f"refusing to export: the gains file says it is validated, "
+                                 f"but {seal.describe_changes(seal_changes, doc)}. Re-run the "
+                                 f"gate ('hydroarc tune') on what you mean to export, or pass "
+                                 f"--force (the export is then marked not validated)",
+                                 gains_path, "validation.seal")
     source = {"gains_file": str(gains_path), "gains_sha256": jsonfiles.sha256_file(gains_path),
               "params_source": params_src, "params_sha256": params_sha,
               "Ts_judged": None if judged is None else float(judged)}
     if ts_forced:
         source["Ts_forced"] = True
+    if seal_changes:
+        source["seal_mismatch"] = list(seal_changes)
+    if params_warnings:
+        source["params_verdict"] = params_warnings
     return ExportInputs(controller, gains, params, float(Ts), validated, force,
                         prov if isinstance(prov, dict) else {"value": prov},
                         doc.get("validation"), source)

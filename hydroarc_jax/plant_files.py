@@ -114,6 +114,10 @@ def read_params_document(params) -> tuple:
 #: What a parameter file's ``model`` block may set of :class:`~hydroarc_jax.plant.PlantConfig`.
 MODEL_VALVE_ORDERS = (0, 1, 2)
 MODEL_MAX_SUBSTEPS = 64
+#: The structure of a plant whose file has no ``model`` block: :class:`~hydroarc_jax.plant.
+#: PlantConfig`'s defaults (a test keeps them equal), here so that the JAX-free export can
+#: tell which plant the gate simulated.
+MODEL_DEFAULTS = {"valve_order": 1, "n_substeps": 4}
 
 
 def model_block(params=None) -> dict:
@@ -142,6 +146,13 @@ def model_block(params=None) -> dict:
                              f"model.{key}")
         out[key] = int(v)
     return out
+
+
+def plant_structure_of(params=None) -> dict:
+    """``{"valve_order", "n_substeps"}`` of the plant a parameter file describes (its
+    ``model`` block over :data:`MODEL_DEFAULTS`), without importing JAX."""
+    model = model_block(params)
+    return {k: model.get(k, v) for k, v in MODEL_DEFAULTS.items()}
 
 
 def plant_config_from_params(params=None, base=None):

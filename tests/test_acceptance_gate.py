@@ -101,3 +101,25 @@ def test_export_refuses_gains_whose_acceptance_failed(reports, tmp_path):
     assert e.value.field == "validation.acceptance.passed"
     forced = load_for_export(path, force=True)
     assert forced.validated is False and forced.force is True
+
+
+def test_the_gate_seals_what_it_judged(reports, tmp_path):
+    """The seal the gate writes is the one the export recomputes from the file (no change:
+    nothing named), and names an edited gain or an edited acceptance spec."""
+    from hydroarc_jax import plant_files, seal
+
+    rep = reports["demo"]
+    path = tmp_path / "gains.json"
+    gains_files.save_gains(path, "arc1", DEMO, validated=rep.validated, validation=rep.to_dict())
+    doc = json.loads(path.read_text())
+    _, loaded, _ = gains_files.load_gains(path)
+    args = (path, "arc1", loaded, plant_files.load_params(), plant_files.plant_structure_of(None),
+            1e-3)
+    assert seal.check_seal(doc, *args) == []
+    assert rep.seal["judged"]["reference_gains"] == seal.gain_values(PAPER)
+    assert rep.seal["judged"]["plant_structure"] == {"valve_order": 1, "n_substeps": 4}
+    doc["validation"]["acceptance"]["spec"]["improvement"] = 0.0
+    assert seal.check_seal(doc, *args) == ["acceptance"]
+    doc = json.loads(path.read_text())
+    doc["validated"] = True
+    assert seal.check_seal(doc, *args) == ["verdict"]

@@ -23,6 +23,7 @@ import hydroarc_jax  # noqa: F401
 from hydroarc_jax import gains_files, jsonfiles, plant_files
 from hydroarc_jax.errors import InputError
 from hydroarc.cli import main
+from sealed import save_sealed
 from hydroarc_jax import export as ex
 from hydroarc_jax.controllers import SC3, SC4
 from hydroarc_jax.controllers.arc import scaled_model
@@ -61,12 +62,11 @@ def files(tmp_path):
     params_file = tmp_path / "params.json"
     plant_files.save_params(params_file, odd_params())
     gains_file = tmp_path / "gains.json"
-    gains_files.save_gains(gains_file, "arc1", odd_gains(), validated=True,
-                           validation={"held_out_mean_max_error_m": {"initial": 0.005,
-                                                                     "tuned": 0.003},
-                                       "note": NASTY, "cases": [{"payload_kg": 7.5}, None]},
-                           provenance={"params_file": str(params_file), "objective": "mean",
-                              "seeds": [0, 1], "nothing": None, "text": NASTY})
+    save_sealed(gains_file, "arc1", odd_gains(), params_file=params_file,
+                validation={"held_out_mean_max_error_m": {"initial": 0.005, "tuned": 0.003},
+                            "note": NASTY, "cases": [{"payload_kg": 7.5}, None]},
+                provenance={"params_file": str(params_file), "objective": "mean",
+                            "seeds": [0, 1], "nothing": None, "text": NASTY})
     return gains_file, params_file
 
 
@@ -159,7 +159,7 @@ def test_any_float64_survives_every_text_format(tmp_path_factory, values):
     g = ArcGains(kp=values[0], k2s=values[1], k3s=values[2], w2=values[3], w3=values[4],
                  wf=values[5] % 500 + 1.0)
     path = tmp / "g.json"
-    gains_files.save_gains(path, "arc1", g, validated=True)
+    save_sealed(path, "arc1", g)
     exp = {f"gains.{k}": float(getattr(g, k)) for k in ("kp", "k2s", "k3s", "w2", "w3", "wf")}
     check_numbers(_json_get(json.loads(ex.export_gains(path, "json"))), exp)
     check_numbers(_json_get(tomllib.loads(ex.export_gains(path, "toml"))), exp)
@@ -228,7 +228,8 @@ def test_c_header_compiles_and_holds_the_exact_bits(files, tmp_path):
 @pytest.mark.parametrize("Ts", [1e-3, 2e-3])
 def test_reference_filter_matches_scipy_zoh(files, Ts):
     gains_file, _ = files
-    doc = json.loads(ex.export_gains(gains_file, "json", Ts=Ts))
+    # another period than the judged 1 ms is not validated: forced (the numbers are the test)
+    doc = json.loads(ex.export_gains(gains_file, "json", Ts=Ts, force=Ts != 1e-3))
     assert doc["Ts"] == Ts
     wf = odd_gains().wf
     rf = doc["reference_filter"]
@@ -262,20 +263,25 @@ def test_plant_source_order(files, tmp_path):
     # 1. provenance.params_file
     doc = json.loads(ex.export_gains(gains_file, "json"))
     assert doc["plant"]["A1"] == odd_params().A1 != plant_files.load_params().A1
-    # 2. --params overrides it
+    # 2. --params overrides it; the gains were judged on another plant: refused unless forced
     other = tmp_path / "other.json"
     plant_files.save_params(other, plant_files.load_params()._replace(J0=80.5))
-    doc = json.loads(ex.export_gains(gains_file, "json", params_path=other))
+    with pytest.raises(InputError, match="plant.J0 changed") as e:
+        ex.export_gains(gains_file, "json", params_path=other)
+    assert e.value.field == "validation.seal"
+    doc = json.loads(ex.export_gains(gains_file, "json", params_path=other, force=True))
     assert doc["plant"]["J0"] == 80.5 and doc["provenance"]["params_source"] == str(other)
+    assert doc["validated"] is False and doc["forced"] is True
+    assert "plant.J0" in doc["provenance"]["seal_mismatch"]
     # 3. no params_file: the bundled defaults
     plain = tmp_path / "plain.json"
-    gains_files.save_gains(plain, "arc1", ArcGains(), validated=True)
+    save_sealed(plain, "arc1", ArcGains())
     doc = json.loads(ex.export_gains(plain, "json"))
     assert doc["plant"] == {k: float(getattr(plant_files.load_params(), k)) for k in doc["plant"]}
     # a relative params_file resolves beside the gains file
     rel = tmp_path / "rel.json"
-    gains_files.save_gains(rel, "arc1", ArcGains(), validated=True,
-                           provenance={"params_file": params_file.name})
+    save_sealed(rel, "arc1", ArcGains(), params_file=params_file,
+                provenance={"params_file": params_file.name})
     assert json.loads(ex.export_gains(rel, "json"))["plant"]["A1"] == odd_params().A1
 
 
@@ -283,15 +289,15 @@ def test_params_hash_mismatch_and_missing_file(files, tmp_path):
     gains_file, params_file = files
     digest = jsonfiles.sha256_file(params_file)
     good = tmp_path / "hashed.json"
-    gains_files.save_gains(good, "arc1", ArcGains(), validated=True,
-                           provenance={"params_file": str(params_file), "params_sha256": digest})
+    save_sealed(good, "arc1", ArcGains(), params_file=params_file,
+                provenance={"params_file": str(params_file), "params_sha256": digest})
     ex.export_gains(good, "json")
     plant_files.save_params(params_file, plant_files.load_params())  # the file changed after tuning
     with pytest.raises(InputError, match="changed since the gains were tuned"):
         ex.export_gains(good, "json")
     gone = tmp_path / "gone.json"
-    gains_files.save_gains(gone, "arc1", ArcGains(), validated=True,
-                           provenance={"params_file": str(tmp_path / "missing.json")})
+    save_sealed(gone, "arc1", ArcGains(),
+                provenance={"params_file": str(tmp_path / "missing.json")})
     with pytest.raises(InputError, match="pass --params"):
         ex.export_gains(gone, "json")
 
@@ -299,7 +305,7 @@ def test_params_hash_mismatch_and_missing_file(files, tmp_path):
 @needs_toml
 def test_pid_export(tmp_path):
     path = tmp_path / "pid.json"
-    gains_files.save_gains(path, "pid", PidGains(Kp=123.4 + 1 / 3), validated=True)
+    save_sealed(path, "pid", PidGains(Kp=123.4 + 1 / 3))
     doc = json.loads(ex.export_gains(path, "json"))
     assert doc["controller"] == "pid" and doc["gains"]["Kp"] == 123.4 + 1 / 3
     assert doc["units"]["gains.Kp"] == "V/m" and "adaptation" not in doc
@@ -342,7 +348,7 @@ def test_refused_or_bad_export_leaves_the_old_file(tmp_path, capsys):
     assert main(["export", str(bad), "--out", str(tmp_path / "x.bin")]) == 2  # no format
     assert out.read_text() == "old content\n"
     good = tmp_path / "good.json"
-    gains_files.save_gains(good, "arc1", ArcGains(), validated=True)
+    save_sealed(good, "arc1", ArcGains())
     assert main(["export", str(good), "--out", str(out)]) == 0
     assert tomllib.loads(out.read_text())["validated"] is True
     assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.json", "gains.toml", "good.json"]
@@ -350,7 +356,7 @@ def test_refused_or_bad_export_leaves_the_old_file(tmp_path, capsys):
 
 def test_stdout_export(tmp_path, capsys):
     good = tmp_path / "good.json"
-    gains_files.save_gains(good, "arc1", ArcGains(), validated=True)
+    save_sealed(good, "arc1", ArcGains())
     assert main(["export", str(good), "--format", "json"]) == 0
     assert json.loads(capsys.readouterr().out)["gains"]["kp"] == 19.0
 
@@ -360,19 +366,18 @@ def test_tune_provenance_conventions(tmp_path):
     file's sha256, and in-memory parameters with no file at all."""
     bundled_sha = jsonfiles.sha256_file(jsonfiles.data_path(plant_files.DEFAULT_PARAMS_FILE))
     g = tmp_path / "tuned.json"
-    gains_files.save_gains(g, "arc1", ArcGains(), validated=True,
-                           provenance={"params_file": "bundled default (data/plant_params.json)",
-                              "params_sha256": bundled_sha, "Ts": 1e-3})
+    save_sealed(g, "arc1", ArcGains(),
+                provenance={"params_file": "bundled default (data/plant_params.json)",
+                            "params_sha256": bundled_sha, "Ts": 1e-3})
     doc = json.loads(ex.export_gains(g, "json"))
     assert doc["plant"]["A1"] == plant_files.load_params().A1
     assert doc["provenance"]["params_sha256"] == bundled_sha
-    gains_files.save_gains(g, "arc1", ArcGains(), validated=True,
-                           provenance={"params_file": "bundled default", "params_sha256": "0" * 64})
+    save_sealed(g, "arc1", ArcGains(),
+                provenance={"params_file": "bundled default", "params_sha256": "0" * 64})
     with pytest.raises(InputError, match="changed since the gains were tuned"):
         ex.export_gains(g, "json")
-    gains_files.save_gains(g, "arc1", ArcGains(), validated=True,
-                           provenance={"params_file": "in-memory PlantParams",
-                                       "params_sha256": "1" * 64})
+    save_sealed(g, "arc1", ArcGains(), odd_params(),
+                provenance={"params_file": "in-memory PlantParams", "params_sha256": "1" * 64})
     with pytest.raises(InputError, match="pass --params"):
         ex.export_gains(g, "json")
     other = tmp_path / "p.json"
@@ -416,9 +421,9 @@ def test_another_period_than_the_judged_one_is_refused_unless_forced(tmp_path, c
     default; --ts 0.001 is refused (exit 2, nothing written) and with --force the export is
     marked not validated and forced."""
     g = tmp_path / "tuned.json"
-    gains_files.save_gains(g, "arc1", ArcGains(), validated=True,
-                           provenance={"params_file": "bundled default (data/plant_params.json)",
-                                       "scenarios": {"Ts": 2e-3}})
+    save_sealed(g, "arc1", ArcGains(), Ts=2e-3,
+                provenance={"params_file": "bundled default (data/plant_params.json)",
+                            "scenarios": {"Ts": 2e-3}})
     out = tmp_path / ("x.json" if fmt == "json" else "x.h")
     assert main(["export", str(g), "--format", fmt, "--out", str(out)]) == 0
     text = out.read_text()
@@ -430,7 +435,7 @@ def test_another_period_than_the_judged_one_is_refused_unless_forced(tmp_path, c
     out.unlink()
     assert main(["export", str(g), "--format", fmt, "--out", str(out), "--ts", "0.001"]) == 2
     err = capsys.readouterr().err
-    assert "provenance.scenarios.Ts" in err and "0.002" in err and not out.exists()
+    assert "validation.seal.judged.Ts" in err and "0.002" in err and not out.exists()
     assert main(["export", str(g), "--format", fmt, "--out", str(out), "--ts", "0.001",
                  "--force"]) == 0
     text = out.read_text()
@@ -449,9 +454,9 @@ def test_another_period_than_the_judged_one_is_refused_unless_forced(tmp_path, c
 
 def test_c_controller_at_another_period_is_refused_unless_forced(tmp_path, capsys):
     g = tmp_path / "tuned.json"
-    gains_files.save_gains(g, "arc1", ArcGains(), validated=True,
-                           provenance={"params_file": "bundled default (data/plant_params.json)",
-                                       "scenarios": {"Ts": 1e-3}})
+    save_sealed(g, "arc1", ArcGains(),
+                provenance={"params_file": "bundled default (data/plant_params.json)",
+                            "scenarios": {"Ts": 1e-3}})
     out = tmp_path / "ctrl"
     assert main(["export", str(g), "--format", "c-controller", "--out", str(out), "--ts",
                  "0.004"]) == 2

@@ -26,8 +26,10 @@ from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
 from cli_harness import check_guarantees
+from hydroarc_jax import gains_files
 from hydroarc_jax.errors import InputError
 from hydroarc_jax.jsonfiles import data_path
+from sealed import save_sealed
 
 SCALE = float(os.environ.get("HYDROARC_FUZZ_SCALE", "1"))
 LONG = SCALE > 1
@@ -117,7 +119,19 @@ def damaged_json(draw, doc: dict, section: str):
 
 
 PARAMS_DOC = json.loads(data_path("plant_params.json").read_text())
-GAINS_DOC = {**json.loads(data_path("gains_arc_paper.json").read_text()), "validated": True}
+
+
+def _sealed_doc() -> dict:
+    """The paper's gains as the gate writes validated gains (sealed for the bundled plant)."""
+    d = Path(tempfile.mkdtemp(prefix="hydroarc-fuzz-seal-"))
+    try:
+        _, gains, _ = gains_files.load_gains(data_path("gains_arc_paper.json"))
+        return json.loads(save_sealed(d / "g.json", "arc1", gains).read_text())
+    finally:
+        shutil.rmtree(d, ignore_errors=True)
+
+
+GAINS_DOC = _sealed_doc()
 
 
 @pytest.fixture(scope="module")
@@ -167,6 +181,73 @@ def test_fuzz_gains_files(box, data, fmt):
     _no_unexpected(rc, err, argv)
     if rc == 2:
         assert "gains.json" in err or "--out" in err, err
+
+
+# -- forged validated files ------------------------------------------------------------------------
+
+#: Edits a person (or a script) makes to a validated gains file or its plant file after the
+#: gate judged them: each changes something the verdict covered.
+FORGERIES = st.sampled_from(["gain", "vector-gain", "plant", "plant-model", "validated-copy",
+                             "seal-component", "seal-judged", "spec", "no-seal", "ts"])
+
+
+@fuzz_settings(30)
+@given(op=FORGERIES, factor=st.sampled_from([1.0000000000000002, 0.5, 2.0, 1e3, 1e300, -1.0]),
+       fmt=st.sampled_from(["json", "toml", "c-header", "csv"]), data=st.data())
+def test_fuzz_forged_validated_files(box, op, factor, fmt, data):
+    """Whatever was edited after the verdict, the export is refused (exit 2, nothing
+    written) unless --force, and a forced export says it is not validated."""
+    root = _fresh(box)
+    doc = json.loads(json.dumps(GAINS_DOC))
+    params = json.loads(json.dumps(PARAMS_DOC))
+    pf = root / "params.json"
+    doc["provenance"] = {"params_file": str(pf)}
+    gains = doc["gains"]
+    if op == "gain":
+        name = data.draw(st.sampled_from(["kp", "k2s", "k3s", "w2", "w3", "wf"]))
+        gains[name] *= factor
+    elif op == "vector-gain":
+        name, i = data.draw(st.sampled_from(["gamma", "theta0", "theta_max"])), \
+            data.draw(st.integers(0, 1))
+        gains[name][i] = gains[name][i] * factor + (1e-9 if gains[name][i] == 0 else 0.0)
+    elif op == "plant":
+        name = data.draw(st.sampled_from(["beta_e", "kq1", "J0", "Vh1", "Ps", "valve_hz"]))
+        params["params"][name] *= factor if factor > 0 else 1.1
+    elif op == "plant-model":
+        params["model"] = {"valve_order": data.draw(st.sampled_from([0, 2])),
+                           "n_substeps": data.draw(st.sampled_from([1, 4, 8]))}
+        if params["model"]["valve_order"] == 1:
+            params["model"]["n_substeps"] = 8
+    elif op == "validated-copy":
+        doc["validation"]["seal"]["components"]["verdict"] = "0" * 64
+    elif op == "seal-component":
+        comp = doc["validation"]["seal"]["components"]
+        comp[data.draw(st.sampled_from(sorted(comp)))] = "f" * 64
+    elif op == "seal-judged":
+        key = data.draw(st.sampled_from(["package_version", "reference_gains"]))
+        doc["validation"]["seal"]["judged"][key] = {"kp": 1.0} if key == "reference_gains" \
+            else "9.9.9"
+    elif op == "spec":
+        doc["validation"]["acceptance"] = {"spec": {"improvement": factor}}
+    elif op == "no-seal":
+        del doc["validation"]["seal"]
+    elif op == "ts":
+        doc["validation"]["seal"]["judged"]["Ts"] = 2e-3
+    pf.write_text(json.dumps(params))
+    g = root / "gains.json"
+    g.write_text(json.dumps(doc))
+    out = root / "x.out"
+    argv = ["export", g, "--format", fmt, "--out", out]
+    rc, _, err = check_guarantees(argv, root, inputs=[g, pf])
+    _no_unexpected(rc, err, argv)
+    assert rc == 2 and not out.exists(), (op, err)
+    rc, _, err = check_guarantees(argv + ["--force"], root, inputs=[g, pf])
+    _no_unexpected(rc, err, argv)
+    if rc == 0:  # (a forged plant may be refused for its own values: 1e300 m^3)
+        text = out.read_text()
+        assert {"json": '"validated": false', "toml": "validated = false",
+                "c-header": "#define HYDROARC_VALIDATED 0", "csv": "validated,,false"}[fmt] \
+            in text, text[:400]
 
 
 # -- CSV logs ---------------------------------------------------------------------------------------

@@ -240,3 +240,26 @@ def test_simulate_uses_the_second_order_valve_of_the_params_file(tmp_path):
     assert "second-order" in out2                      # printed in the summary line
     assert "'warning'" in err2 and "measurement delay of 1 sample" in err2
     assert s1["rms_error_m"] != s2["rms_error_m"]
+
+
+@pytest.mark.parametrize("via", ["--params", "provenance"])
+def test_export_refuses_a_failed_params_file_as_tune_does(tmp_path, via):
+    from sealed import save_sealed
+
+    path = _params_file(tmp_path, "failed", REASONS)
+    from hydroarc_jax.params import ArcGains
+
+    gains = save_sealed(tmp_path / "gains.json", "arc1", ArcGains(kp=30.0), params_file=path,
+                        provenance={"params_file": str(path)} if via == "provenance" else {})
+    out = tmp_path / "x.h"
+    argv = ["export", gains, "--format", "c-header", "--out", out]
+    if via == "--params":
+        argv += ["--params", path]
+    rc, _, err = check_guarantees(argv, tmp_path, inputs=[path, gains])
+    assert rc == 2 and not out.exists()
+    assert str(path) in err and "field 'status'" in err and REASONS[0] in err
+    rc, _, err = check_guarantees(argv + ["--force"], tmp_path, inputs=[path, gains])
+    assert rc == 0
+    text = out.read_text()
+    assert "#define HYDROARC_VALIDATED 0" in text and "#define HYDROARC_FORCED 1" in text
+    assert "'failed'" in text

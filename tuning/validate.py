@@ -19,9 +19,11 @@ on any experiment and payload where the move is feasible; and an improvement of 
 held-out objective (the tuning loss formula over the tuner's experiments) by the spec's
 margin, so unchanged gains never validate.
 
-The report carries the acceptance report (each criterion with its numbers) and, per
-experiment, the mean over its scenarios of the key numbers for both gain sets and their
-relative changes.
+The report carries the acceptance report (each criterion with its numbers), per
+experiment the mean over its scenarios of the key numbers for both gain sets and their
+relative changes, and the seal of what was judged (:mod:`hydroarc_jax.seal`: the gains, the
+plant's values and structure, the acceptance spec, the reference gains, Ts, the package
+version, the verdict), which every export checks.
 """
 
 from __future__ import annotations
@@ -38,6 +40,7 @@ from hydroarc_jax import jsonfiles, plant_files
 from hydroarc_jax.experiments import EXPERIMENT_NAMES
 from hydroarc_jax.params import PlantParams, SensorParams
 from hydroarc_jax.plant import PlantConfig
+from hydroarc_jax.seal import make_seal, plant_structure
 
 from .acceptance import (AcceptanceReport, AcceptanceSpec, evaluate_acceptance,
                          feasibility_table, metric_rows)
@@ -117,6 +120,9 @@ class ValidationReport:
     change: dict  # per experiment: relative change (tuned / initial - 1) of the key numbers
     settings: dict = field(default_factory=dict)
     acceptance: dict = field(default_factory=dict)
+    #: the fingerprint of what was judged (:func:`hydroarc_jax.seal.make_seal`): every
+    #: export recomputes it and refuses gains whose seal does not match
+    seal: dict = field(default_factory=dict)
 
     def to_dict(self) -> dict:
         return jsonfiles.to_jsonable(asdict(self), nonfinite_as_null=True)  # NaN -> null
@@ -193,7 +199,11 @@ def validate(controller: str, tuned_gains, initial_gains, params: PlantParams | 
                 "plant": "truth plant: first-order valve (valve_hz perturbed as listed), "
                          "friction, sensor noise",
                 "acceptance": spec.source}
+    acceptance_doc = report.to_dict()
+    sealed = make_seal(controller, tuned_gains, params,
+                       plant_structure(config.valve_order, config.n_substeps),
+                       acceptance_doc.get("spec"), initial_gains, Ts, bool(report.passed))
     return ValidationReport(validated=bool(report.passed), reasons=report.reasons(),
                             loss_tuned=loss_t, loss_initial=loss_i, tuned=tuned,
                             initial=initial, change=change, settings=settings,
-                            acceptance=report.to_dict())
+                            acceptance=acceptance_doc, seal=sealed)
