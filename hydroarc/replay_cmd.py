@@ -5,7 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from hydroarc_jax import io
+from hydroarc_jax import gains_files, jsonfiles, plant_files
+from hydroarc_jax.errors import InputError
 
 from . import options, outputs
 
@@ -45,14 +46,14 @@ def replay_main(args) -> int:
     from identification.logs import load_logs, parse_column_map
 
     prog = "hydroarc replay"
-    params = io.load_params(args.params)
-    model = io.load_params(args.controller_params) if args.controller_params else None
-    gains = io.load_gains(args.gains, args.controller)[1]
-    config = io.plant_config_from_params(args.params)
+    params = plant_files.load_params(args.params)
+    model = plant_files.load_params(args.controller_params) if args.controller_params else None
+    gains = gains_files.load_gains(args.gains, args.controller)[1]
+    config = plant_files.plant_config_from_params(args.params)
     logs = load_logs(args.logs, params, parse_column_map(args.columns))
     for lg in logs:
         if lg.xd is None:
-            raise io.InputError("no desired-position column xd (the position command the "
+            raise InputError("no desired-position column xd (the position command the "
                                 "controller tracked): replay needs it; map yours with --columns "
                                 "NAME=xd", lg.path, field="xd")
     from identification.excitation import assign_ids
@@ -74,22 +75,10 @@ def replay_main(args) -> int:
         save_figure(res.figure(), out / f"replay_{lg.name.replace('/', '__')}.png")
         records.append(res.to_dict())
         diverged |= res.diverged
-    doc = {"params": str(args.params or io.data_path(io.DEFAULT_PARAMS_FILE)),
-           "gains": str(args.gains or io.data_path(io.DEFAULT_GAINS_FILES[args.controller])),
+    doc = {"params": str(args.params or jsonfiles.data_path(plant_files.DEFAULT_PARAMS_FILE)),
+           "gains": str(args.gains or jsonfiles.data_path(gains_files.DEFAULT_GAINS_FILES[args.controller])),
            "controller": args.controller, "replays": records}
-    io.write_atomic(out / "replay.json", io.dumps(_finite(doc)))
+    jsonfiles.write_atomic(out / "replay.json",
+                         jsonfiles.dumps(jsonfiles.to_jsonable(doc, nonfinite_as_null=True)))
     print(f"wrote {out}/replay.json and {len(records)} figure(s)")
     return 1 if diverged else 0
-
-
-def _finite(obj):
-    """The file never holds NaN or inf: a channel with nothing to fit against is None."""
-    import math
-
-    if isinstance(obj, dict):
-        return {k: _finite(v) for k, v in obj.items()}
-    if isinstance(obj, list):
-        return [_finite(v) for v in obj]
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    return obj

@@ -18,17 +18,18 @@ literals correctly; a test compiles the header and compares the bits with ``%a``
 gains.json -> export -> parse gives the same float64 values to the last bit.
 
 Gains that the tuner's validation gate did not pass (``"validated": true`` missing; the
-bundled paper gains have no flag), or whose acceptance block says they failed
-(``validation.acceptance.passed: false``, even beside ``"validated": true``), are refused
-unless ``force=True``; a forced export records ``validated = false`` and ``forced = true`` in
-every format.
+bundled paper gains have no flag), whose acceptance block says they failed
+(``validation.acceptance.passed: false``, even beside ``"validated": true``), or whose
+validation seal (:mod:`hydroarc_jax.seal`) does not match what is exported (a gain, the plant,
+Ts, the verdict changed since the gate judged them; no seal at all) are refused unless
+``force=True``; a forced export records ``validated = false`` and ``forced = true`` in every
+format.
 """
 
 from __future__ import annotations
 
 import csv
 import datetime as _dt
-import hashlib
 import io as _stdio
 import json
 import math
@@ -39,9 +40,10 @@ from typing import NamedTuple
 
 import numpy as np
 
-from . import __version__, io
+from . import __version__, gains_files, jsonfiles, params_verdict, plant_files, seal
 from .controllers.registry import CONTROLLER_NAMES, gain_specs, is_arc
 from .controllers.scaling import SC3, SC4, scaled_model
+from .errors import InputError
 from .reference import discretize, filter_matrices
 
 EXPORT_FORMAT = "hydroarc.export"
@@ -86,10 +88,6 @@ _PLANT = (
 
 # -- reading -----------------------------------------------------------------------------
 
-def _sha256(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
-
-
 def _peek_controller(path: Path) -> str:
     """The controller named in a gains file (load_gains then checks the whole file)."""
     try:
@@ -110,7 +108,7 @@ def _resolve_params_file(ref: str, gains_path: Path) -> Path:
 def _validated_flag(doc: dict, path) -> bool:
     v = doc.get("validated", False)  # missing: not validated (the bundled paper gains)
     if not isinstance(v, bool):
-        raise io.InputError(f"expected true or false, got {v!r}", path, "validated")
+        raise InputError(f"expected true or false, got {v!r}", path, "validated")
     return v
 
 
@@ -124,8 +122,8 @@ def _acceptance_failures(doc: dict, path):
         return None
     passed = acc["passed"]
     if not isinstance(passed, bool):
-        raise io.InputError(f"expected true or false, got {passed!r}", path,
-                            "validation.acceptance.passed")
+        raise InputError(f"expected true or false, got {passed!r}", path,
+                         "validation.acceptance.passed")
     if passed:
         return None
     failed = acc.get("failed")
@@ -140,7 +138,7 @@ def _recorded_sha(prov: dict):
 
 
 def _plant_source(doc: dict, gains_path: Path, params_path):
-    """(PlantParams, description of where they came from, sha256 or None).
+    """(PlantParams, description of where they came from, sha256 or None, the file).
 
     ``provenance.params_file`` is either a path, or (as ``hydroarc tune`` writes it) a text
     starting with "bundled" for the bundled defaults; a recorded ``params_sha256`` must match
@@ -148,31 +146,32 @@ def _plant_source(doc: dict, gains_path: Path, params_path):
     """
     if params_path is not None:
         p = Path(params_path)
-        return io.load_params(p), str(p), _sha256(p) if p.is_file() else None
+        return (plant_files.load_params(p), str(p),
+                jsonfiles.sha256_file(p) if p.is_file() else None, p)
     prov = doc.get("provenance") or {}
     prov = prov if isinstance(prov, dict) else {}
     ref = prov.get("params_file")
     recorded = _recorded_sha(prov)
     if ref is not None and not isinstance(ref, str):
-        raise io.InputError(f"expected a file name, got {ref!r}", gains_path,
-                            "provenance.params_file")
+        raise InputError(f"expected a file name, got {ref!r}", gains_path,
+                         "provenance.params_file")
     if not ref or ref.strip().lower().startswith("bundled"):
-        p, params, src = io.data_path(io.DEFAULT_PARAMS_FILE), io.load_params(None), \
-            "bundled defaults (data/plant_params.json)"
+        p, params = jsonfiles.data_path(plant_files.DEFAULT_PARAMS_FILE), plant_files.load_params()
+        src = "bundled defaults (data/plant_params.json)"
     else:
         p = _resolve_params_file(ref, gains_path)
         if not p.is_file():
-            raise io.InputError(f"names the parameter file {ref!r}, which is not found (looked "
-                                f"in the current folder and beside the gains file); pass "
-                                f"--params", gains_path, "provenance.params_file")
-        params, src = io.load_params(p), str(p)
-    digest = _sha256(p)
+            raise InputError(f"names the parameter file {ref!r}, which is not found (looked "
+                             f"in the current folder and beside the gains file); pass "
+                             f"--params", gains_path, "provenance.params_file")
+        params, src = plant_files.load_params(p), str(p)
+    digest = jsonfiles.sha256_file(p)
     if recorded is not None and recorded != digest:
-        raise io.InputError(f"the parameter file {str(p)!r} changed since the gains were tuned "
-                            f"(its sha256 differs from the recorded one); pass --params to "
-                            f"export against a file explicitly", gains_path,
-                            "provenance.params_sha256")
-    return params, src, digest
+        raise InputError(f"the parameter file {str(p)!r} changed since the gains were tuned "
+                         f"(its sha256 differs from the recorded one); pass --params to "
+                         f"export against a file explicitly", gains_path,
+                         "provenance.params_sha256")
+    return params, src, digest, p
 
 
 def _floats(a):
@@ -210,10 +209,11 @@ class ExportInputs(NamedTuple):
     source: dict
 
 
-#: Where a gains file records the period it was tuned and judged at, first found wins:
-#: the tuner's scenario settings (``hydroarc tune``), then the fields earlier files used.
-_PERIOD_FIELDS = (("provenance", "scenarios", "Ts"), ("Ts_s",), ("provenance", "Ts_s"),
-                  ("provenance", "Ts"))
+#: Where a gains file records the period it was tuned and judged at, first found wins: the
+#: gate's seal, the tuner's scenario settings (``hydroarc tune``), then the fields earlier
+#: files used.
+_PERIOD_FIELDS = (("validation", "seal", "judged", "Ts"), ("provenance", "scenarios", "Ts"),
+                  ("Ts_s",), ("provenance", "Ts_s"), ("provenance", "Ts"))
 
 
 def judged_period(doc: dict):
@@ -231,7 +231,7 @@ def judged_period(doc: dict):
 def _check_period(Ts, path, fieldname):
     if isinstance(Ts, bool) or not isinstance(Ts, (int, float)) or not (
             math.isfinite(Ts) and Ts > 0):
-        raise io.InputError(f"Ts must be a number of seconds > 0, got {Ts!r}", path, fieldname)
+        raise InputError(f"Ts must be a number of seconds > 0, got {Ts!r}", path, fieldname)
 
 
 def load_for_export(gains_path, params_path=None, Ts: float | None = None,
@@ -248,25 +248,25 @@ def load_for_export(gains_path, params_path=None, Ts: float | None = None,
     validated unless ``force``.
     """
     gains_path = Path(gains_path)
-    controller, gains, doc = io.load_gains(gains_path, _peek_controller(gains_path))
+    controller, gains, doc = gains_files.load_gains(gains_path, _peek_controller(gains_path))
     validated = _validated_flag(doc, gains_path)
     if not validated and not force:
         why = ("has no 'validated' flag (for example the bundled paper gains)"
                if "validated" not in doc else "is marked \"validated\": false")
-        raise io.InputError(f"refusing to export: the gains file {why}; gains that have not "
-                            f"passed the validation gate ('hydroarc tune') must not reach a "
-                            f"target unnoticed. Pass --force to export them anyway",
-                            gains_path, "validated")
+        raise InputError(f"refusing to export: the gains file {why}; gains that have not "
+                         f"passed the validation gate ('hydroarc tune') must not reach a "
+                         f"target unnoticed. Pass --force to export them anyway",
+                         gains_path, "validated")
     failed = _acceptance_failures(doc, gains_path)
     if failed is not None:
         validated = False  # a file that says validated but carries a failed acceptance
         if not force:
             shown = "; ".join(failed[:3]) + (f"; ... ({len(failed)} failed)" if len(failed) > 3
                                              else "")
-            raise io.InputError(f"refusing to export: the gains failed their acceptance "
-                                f"check ({shown or 'see validation.acceptance'}). Pass --force "
-                                f"to export them anyway", gains_path,
-                                "validation.acceptance.passed")
+            raise InputError(f"refusing to export: the gains failed their acceptance "
+                             f"check ({shown or 'see validation.acceptance'}). Pass --force "
+                             f"to export them anyway", gains_path,
+                             "validation.acceptance.passed")
     prov = doc.get("provenance") or {}
     judged, judged_field = judged_period(doc)
     if judged is not None:
@@ -277,19 +277,43 @@ def load_for_export(gains_path, params_path=None, Ts: float | None = None,
     ts_forced = False
     if judged is not None and float(Ts) != float(judged):
         if not force:
-            raise io.InputError(f"refusing to export for Ts = {float(Ts)!r} s: these gains were "
-                                f"tuned and judged at Ts = {float(judged)!r} s, and a period "
-                                f"nobody checked is not validated. Export at the judged period "
-                                f"(leave --ts out), re-tune at the new one, or pass --force "
-                                f"(the export is then marked not validated)", gains_path,
-                                judged_field)
+            raise InputError(f"refusing to export for Ts = {float(Ts)!r} s: these gains were "
+                             f"tuned and judged at Ts = {float(judged)!r} s, and a period "
+                             f"nobody checked is not validated. Export at the judged period "
+                             f"(leave --ts out), re-tune at the new one, or pass --force "
+                             f"(the export is then marked not validated)", gains_path,
+                             judged_field)
         validated, ts_forced = False, True
-    params, params_src, params_sha = _plant_source(doc, gains_path, params_path)
-    source = {"gains_file": str(gains_path), "gains_sha256": _sha256(gains_path),
+    params, params_src, params_sha, params_file = _plant_source(doc, gains_path, params_path)
+    # a plant whose identification failed is refused, as tune refuses it (FailedParamsError,
+    # exit 2) unless forced; then the export is not validated
+    params_warnings = params_verdict.check_params_status(params_file, force=force)
+    params_failed = params_verdict.params_status(params_file)[0] == "failed"
+    if params_failed:
+        validated = False
+    seal_changes = None
+    if validated:
+        # the verdict holds only for what the gate judged: recompute its seal from what is
+        # about to be exported
+        seal_changes = seal.check_seal(doc, gains_path, controller, gains, params,
+                                       plant_files.plant_structure_of(params_file), float(Ts))
+        if seal_changes:
+            validated = False
+            if not force:
+                raise InputError(f"refusing to export: the gains file says it is validated, "
+                                 f"but {seal.describe_changes(seal_changes, doc)}. Re-run the "
+                                 f"gate ('hydroarc tune') on what you mean to export, or pass "
+                                 f"--force (the export is then marked not validated)",
+                                 gains_path, "validation.seal")
+    source = {"gains_file": str(gains_path), "gains_sha256": jsonfiles.sha256_file(gains_path),
               "params_source": params_src, "params_sha256": params_sha,
               "Ts_judged": None if judged is None else float(judged)}
     if ts_forced:
         source["Ts_forced"] = True
+    if seal_changes:
+        source["seal_mismatch"] = list(seal_changes)
+    if params_warnings:
+        source["params_verdict"] = params_warnings
     return ExportInputs(controller, gains, params, float(Ts), validated, force,
                         prov if isinstance(prov, dict) else {"value": prov},
                         doc.get("validation"), source)
@@ -316,12 +340,12 @@ def export_entries(controller: str, gains, params, *, Ts: float = DEFAULT_TS,
     ``validation`` its report, ``source`` where the gains and the plant came from.
     """
     if not validated and not force:
-        raise io.InputError("refusing to export gains that have not passed the validation "
-                            "gate; pass force=True (--force) to export them anyway",
-                            field="validated")
+        raise InputError("refusing to export gains that have not passed the validation "
+                         "gate; pass force=True (--force) to export them anyway",
+                         field="validated")
     if isinstance(Ts, bool) or not isinstance(Ts, (int, float)) or not (
             math.isfinite(Ts) and Ts > 0):
-        raise io.InputError(f"Ts must be a number of seconds > 0, got {Ts!r}", field="Ts_s")
+        raise InputError(f"Ts must be a number of seconds > 0, got {Ts!r}", field="Ts_s")
     Ts = float(Ts)
     prov = provenance if provenance is not None else {}
 
@@ -411,7 +435,7 @@ def to_json(entries) -> str:
     doc["units"] = units
     doc["descriptions"] = desc
     # Python's json writes repr floats: exact round trip.
-    return json.dumps(io.to_jsonable(doc), indent=2, allow_nan=False) + "\n"
+    return json.dumps(jsonfiles.to_jsonable(doc), indent=2, allow_nan=False) + "\n"
 
 
 _BARE_KEY = re.compile(r"^[A-Za-z0-9_-]+$")
@@ -599,7 +623,7 @@ def to_csv(entries) -> str:
         if e.section in ("provenance", "validation"):
             for key, v in _flatten("", e.value, []):
                 if isinstance(v, (list, tuple)):
-                    v = json.dumps(io.to_jsonable(v))
+                    v = json.dumps(jsonfiles.to_jsonable(v))
                 w.writerow([e.section, key, "", cell(v), "", ""])
             continue
         v = e.value
@@ -622,8 +646,8 @@ def render(entries, fmt: str) -> str:
     try:
         return RENDERERS[fmt](entries)
     except KeyError:
-        raise io.InputError(f"unknown format {fmt!r}; valid: {', '.join(FORMATS)}",
-                            field="--format") from None
+        raise InputError(f"unknown format {fmt!r}; valid: {', '.join(FORMATS)}",
+                         field="--format") from None
 
 
 def export_gains(gains_path, fmt: str, out=None, params_path=None, Ts: float | None = None,
@@ -634,12 +658,12 @@ def export_gains(gains_path, fmt: str, out=None, params_path=None, Ts: float | N
     refused export leaves ``out`` as it was.
     """
     if fmt not in FORMATS:
-        raise io.InputError(f"unknown format {fmt!r}; valid: {', '.join(FORMATS)}",
-                            field="--format")
+        raise InputError(f"unknown format {fmt!r}; valid: {', '.join(FORMATS)}",
+                         field="--format")
     text = render(build_export(gains_path, params_path, Ts, force), fmt)
     if out is not None:
         out = Path(out)
         if out.is_dir():
-            raise io.InputError("is a folder; give a file name", path=out)
-        io.write_atomic(out, text)
+            raise InputError("is a folder; give a file name", path=out)
+        jsonfiles.write_atomic(out, text)
     return text

@@ -5,7 +5,7 @@
     res = identify(["data/logs"], IdentifyConfig(segment_s=0.5, fix={"vs": 0.012}))
     res.status, res.reasons                      # "ok" | "warning" | "failed", and why
     res.params.beta_e, res.std_errors["beta_e"], res.intervals["beta_e"]
-    res.save("params.json")                      # loads with hydroarc_jax.io.load_params
+    res.save("params.json")                      # loads with hydroarc_jax.plant_files.load_params
     res.write_report("report/")
 
 Pipeline: load and validate every file (the first problem raises, nothing is computed) ->
@@ -19,15 +19,14 @@ from __future__ import annotations
 
 import copy
 import datetime
-import hashlib
 import math
 from pathlib import Path
 from typing import Callable, Sequence
 
 import numpy as np
 
-from hydroarc_jax import io
-from hydroarc_jax.io import InputError
+from hydroarc_jax import jsonfiles, plant_files
+from hydroarc_jax.errors import InputError
 from hydroarc_jax.params import PlantParams
 from hydroarc_jax.plant import PlantConfig
 
@@ -62,7 +61,7 @@ def _load(paths, params, columns, options, payloads=None) -> list[Log]:
 
 def _sha256(path) -> str | None:
     try:
-        return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+        return jsonfiles.sha256_file(path)
     except OSError:
         return None
 
@@ -124,7 +123,7 @@ def identify(paths: Sequence | str | Path, config: IdentifyConfig | None = None,
     fixed = cfg.fixed
     base = resolve_init(init)
     if fixed:
-        base = io.params_from_dict({**base._asdict(), **fixed}, "--fix")
+        base = plant_files.params_from_dict({**base._asdict(), **fixed}, "--fix")
     payloads = dict(cfg.payloads) if cfg.payloads else None
     logs = _load(paths, base, cfg.column_map, cfg.load_options, payloads)
     val_logs = _load(validate, base, cfg.column_map, cfg.load_options) if validate else []
@@ -354,7 +353,7 @@ def _sane_start(static_params: PlantParams, base: PlantParams, fixed, warnings,
 def _check_context(lg: Log, ctx: dict, base: PlantParams) -> None:
     """A log's payload and supply must make a valid plant (checked before any fit)."""
     try:
-        io.params_from_dict({**base._asdict(), **{k: float(v) for k, v in ctx.items()}}, lg.path)
+        plant_files.params_from_dict({**base._asdict(), **{k: float(v) for k, v in ctx.items()}}, lg.path)
     except InputError as e:
         raise InputError(f"the run's metadata or pressure columns give an impossible plant: {e}",
                          lg.path) from None

@@ -8,8 +8,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Mapping, Sequence
 
-from hydroarc_jax import io
-from hydroarc_jax.io import InputError
+from hydroarc_jax import plant_files
+from hydroarc_jax.errors import InputError
 from hydroarc_jax.params import PlantParams
 from hydroarc_jax.plant import PlantConfig
 
@@ -205,10 +205,10 @@ def parse_fixes(items) -> dict:
 
 def resolve_init(init) -> PlantParams:
     if init is None:
-        return io.load_params()
+        return plant_files.load_params()
     if isinstance(init, PlantParams):
         return init
-    return io.load_params(init)
+    return plant_files.load_params(init)
 
 
 def init_std_errors(init) -> dict:

@@ -10,7 +10,7 @@ import re
 
 import numpy as np
 
-from hydroarc_jax.io import InputError
+from hydroarc_jax.errors import InputError
 from hydroarc_jax.params import PlantParams
 
 from . import units as U

@@ -7,7 +7,7 @@ import csv
 import re
 from dataclasses import dataclass
 
-from hydroarc_jax.io import InputError
+from hydroarc_jax.errors import InputError
 
 from . import units as U
 

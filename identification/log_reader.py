@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hydroarc_jax.io import InputError
+from hydroarc_jax.errors import InputError
 
 from .log_format import (
     _DECIMAL_COMMA_CELL,

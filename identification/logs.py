@@ -22,7 +22,7 @@ lines of any length, gzip-compressed files, Parquet, ISO-8601 or epoch time stam
 the first sample), the command in ``%`` of u_max or in ``mA`` (with a stated full scale),
 and logs with jitter or short gaps (``LoadOptions(resample=...)``).
 
-Every problem is an :class:`~hydroarc_jax.io.InputError` naming the file, the line and the
+Every problem is an :class:`~hydroarc_jax.errors.InputError` naming the file, the line and the
 column, raised before anything is computed, so a bad file in a batch stops the whole batch
 and nothing is written; the checks (:mod:`.log_checks`) include the unit slips that would
 otherwise come back as a confident fit. The text is parsed by pandas (:mod:`.log_reader`).
@@ -36,7 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hydroarc_jax.io import InputError
+from hydroarc_jax.errors import InputError
 from hydroarc_jax.params import PlantParams
 
 from . import units as U

@@ -2,13 +2,12 @@
 
 from __future__ import annotations
 
-import math
+import functools
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
 
-from hydroarc_jax import io
+from hydroarc_jax import jsonfiles, plant_files
 from hydroarc_jax.params import PlantParams
 
 from .static_fit import StaticResult
@@ -51,11 +50,13 @@ class IdentificationResult:
     def save(self, path) -> None:
         """Write params.json (atomic): the full parameter set, std_errors, the verdict
         (``status``, ``reasons``), fit, provenance."""
-        io.save_params(path, self.params, std_errors=_finite(self.std_errors), status=self.status,
-                       model=_finite(self.fit.get("model", {})),
-                       reasons=list(self.reasons), intervals_95=_finite(self.intervals),
-                       held=_finite(self.held), conditional_on=list(self.conditional_on),
-                       fit=_finite(self.fit), provenance=_finite(self.provenance))
+        # strict JSON: an interval or a fit statistic that is not finite becomes null
+        clean = functools.partial(jsonfiles.to_jsonable, nonfinite_as_null=True)
+        plant_files.save_params(path, self.params, std_errors=clean(self.std_errors),
+                                status=self.status, model=clean(self.fit.get("model", {})),
+                                reasons=list(self.reasons), intervals_95=clean(self.intervals),
+                                held=clean(self.held), conditional_on=list(self.conditional_on),
+                                fit=clean(self.fit), provenance=clean(self.provenance))
 
     def __str__(self) -> str:
         """The verdict, the estimates with their errors and intervals, what was held and
@@ -83,21 +84,3 @@ class IdentificationResult:
         from .report import write_report
 
         return write_report(self, out_dir)
-
-
-def _finite(obj):
-    """JSON-safe copy: non-finite floats become None (the file never holds NaN or inf)."""
-    if isinstance(obj, dict):
-        return {k: _finite(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_finite(v) for v in obj]
-    if isinstance(obj, (float, np.floating)):
-        return float(obj) if math.isfinite(obj) else None
-    if isinstance(obj, np.integer):
-        return int(obj)
-    if isinstance(obj, np.bool_):
-        return bool(obj)
-    if isinstance(obj, np.ndarray):
-        return _finite(obj.tolist())
-    return obj
-

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import math
 
-from hydroarc_jax import io
+from hydroarc_jax import plant_files
 from hydroarc_jax.params import PlantParams
 
 from . import dynamic_fit as dfit
@@ -118,6 +118,6 @@ def physical(params: PlantParams, fallback: PlantParams, warnings, reasons) -> P
         if not math.isfinite(float(v)):
             warnings.append(f"{k} is not finite; kept {getattr(fallback, k)}")
             vals[k] = float(getattr(fallback, k))
-    return io.params_from_dict({k: float(v) for k, v in vals.items()}, "identified parameters")
+    return plant_files.params_from_dict({k: float(v) for k, v in vals.items()}, "identified parameters")
 
 

@@ -12,12 +12,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hydroarc_jax import io
+from hydroarc_jax import jsonfiles, plant_files
 from identification import IdentifyConfig, identify, load_logs
 from identification import excitation
 from identification.static_fit import fit_friction, friction_model
 
-LOGS = io.data_path("logs")
+LOGS = jsonfiles.data_path("logs")
 ROOT = Path(__file__).resolve().parent.parent
 
 
@@ -83,7 +83,7 @@ def bundled():
 
 
 def _reasons(logs):
-    return excitation.channel_reasons(logs, io.load_params())
+    return excitation.channel_reasons(logs, plant_files.load_params())
 
 
 def test_live_logs_raise_no_channel_reason(bundled):

@@ -8,7 +8,7 @@ import gzip
 import numpy as np
 import pytest
 
-from hydroarc_jax.io import InputError
+from hydroarc_jax.errors import InputError
 from identification.logs import LoadOptions, load_log, load_logs, resample
 
 N = 400

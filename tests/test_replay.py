@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hydroarc_jax import io
+from hydroarc_jax import gains_files, plant_files
 from hydroarc_jax.params import SensorParams
 from hydroarc_jax.simulate import simulate
 from hydroarc.replay import nrmse_pct, replay
@@ -48,7 +48,7 @@ def test_replay_with_the_true_plant_fits_and_a_wrong_one_does_not(run):
     """Exact logs: the replay is the run again (start state from local fits, the reference
     filter initialised as on the machine); beta_e x0.5 changes pressures and command."""
     truth, log = run
-    gains = io.load_gains(None, "arc1")[1]
+    gains = gains_files.load_gains(None, "arc1")[1]
     good = replay(log, truth, gains, "arc1")
     bad = replay(log, truth._replace(beta_e=0.5 * truth.beta_e), gains, "arc1")
     assert not good.diverged and not bad.diverged
@@ -64,7 +64,7 @@ def test_replay_of_a_noisy_pid_run():
     """With sensor noise in the loop and in the log the position still fits to the noise
     floor; the wrong bulk modulus is worse on every channel."""
     truth, log = _logged("pid", noise=True)
-    gains = io.load_gains(None, "pid")[1]
+    gains = gains_files.load_gains(None, "pid")[1]
     good = replay(log, truth, gains, "pid")
     bad = replay(log, truth._replace(beta_e=0.5 * truth.beta_e), gains, "pid")
     assert good.nrmse_pct["x"] < 1.0
@@ -83,7 +83,7 @@ def test_nrmse_definition():
 @pytest.mark.slow
 def test_replay_cli_writes_json_and_figures(run, tmp_path):
     truth, log = run
-    io.save_params(tmp_path / "truth.json", truth)
+    plant_files.save_params(tmp_path / "truth.json", truth)
     (tmp_path / "logs").mkdir()
     (tmp_path / "logs" / "closed_loop.csv").write_text(
         log_to_csv(log, columns=("t", "x", "xd", "p1", "p2", "u")))
