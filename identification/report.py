@@ -131,7 +131,7 @@ def _fmt(v, unit=""):
     return f"{v:.5g}"
 
 
-def report_markdown(res, figures: dict) -> str:
+def report_markdown(res, figures: dict, free: dict | None = None) -> str:
     fit = res.fit
     dyn = fit["dynamic"]
     st = res.static
@@ -225,6 +225,22 @@ def report_markdown(res, figures: dict) -> str:
         out.append(f"| {name} | {_fmt(m['x'])} | {_fmt(m['p1'])} | {_fmt(m['p2'])} | "
                    f"{r['x_m'] * 1e3:.3f} | {r['p1_Pa'] / 1e5:.3f} | {r['p2_Pa'] / 1e5:.3f} |")
     out.append("")
+    if free:
+        out += ["## Free-run fit per log", "",
+                "The same NRMSE with the simulation run from the first fit sample of each log to "
+                "its end without a restart, driven by the logged command: the model on its own "
+                "(the table above restarts every segment from the measurements). Position drifts "
+                "in an open-loop free run with any flow-gain or null error, since it integrates "
+                "them; `hydroarc replay` runs a logged closed-loop run with its controller "
+                "instead.", "",
+                "| log | free run NRMSE x | free run NRMSE p1 | free run NRMSE p2 | "
+                "multiple shooting NRMSE x | p1 | p2 |",
+                "| --- | --- | --- | --- | --- | --- | --- |"]
+        for name, m in free.items():
+            ms = fit["nrmse"].get(name, {})
+            out.append(f"| {name} | {_fmt(m['x'])} | {_fmt(m['p1'])} | {_fmt(m['p2'])} | "
+                       f"{_fmt(ms.get('x'))} | {_fmt(ms.get('p1'))} | {_fmt(ms.get('p2'))} |")
+        out.append("")
     if "validation" in fit:
         out += ["## Held-out logs (prediction)", "",
                 "Predicted with the identified parameters, each segment started from the measured "
@@ -265,6 +281,51 @@ def report_markdown(res, figures: dict) -> str:
     return "\n".join(out) + "\n"
 
 
+def free_run(res) -> dict:
+    """{log: {channel: NRMSE}} of each log simulated from its first fit sample to its end with
+    the identified parameters and structure, driven by the logged command, with no restart
+    and no state correction: what the model predicts on its own (the multiple-shooting fit
+    restarts every segment from the measurements, which a free run does not). The position
+    of an open-loop free run drifts with any flow-gain or offset error: it integrates them."""
+    import dataclasses
+
+    from hydroarc_jax.plant import PlantConfig
+
+    from . import dynamic_fit as dfit
+    from .dynamic_stage import delayed
+    from .segments import make_segments
+
+    segs = res.diagnostics.get("segs")
+    if segs is None or not res.logs:
+        return {}
+    model = res.fit.get("model", {})
+    config = dataclasses.replace(PlantConfig(), valve_order=int(model.get("valve_order", 1)),
+                                 n_substeps=int(model.get("n_substeps", PlantConfig().n_substeps)))
+    prefix = int(segs.u_pre.shape[1])
+    logs = delayed(res.logs, int(model.get("delay_samples", 0) or 0))
+    length = max(len(lg) for lg in logs) - prefix
+    contexts = [lg.context(res.params) for lg in res.logs]
+    whole = make_segments(logs, contexts, length=length, prefix=prefix, min_length=1)
+    pred = dfit.predict(res.params, whole, res.logs[0].Ts, config)
+    out = {}
+    for s in range(whole.u.shape[0]):
+        lg = res.logs[int(whole.log_index[s])]
+        m = int(whole.mask[s].sum())
+        meas = whole.meas[s, :m]
+        with np.errstate(invalid="ignore", over="ignore"):
+            e = pred[s, :m] - meas
+            r = np.sqrt(np.mean(e * e, axis=0))
+        sd = np.std(meas, axis=0)
+        out[lg.name] = {c: (float(r[i] / sd[i]) if sd[i] > 0 and np.isfinite(r[i]) else None)
+                        for i, c in enumerate(("x", "p1", "p2"))}
+    return out
+
+
+def _file_name(name: str) -> str:
+    """A log id as part of a file name (ids of logs in two folders hold a '/')."""
+    return name.replace("/", "__").replace("\\", "__")
+
+
 def write_report(res, out_dir) -> Path:
     """Render every figure and report.md in memory, then write them (atomic per file)."""
     out_dir = Path(out_dir)
@@ -278,16 +339,16 @@ def write_report(res, out_dir) -> Path:
     files["residuals.png"] = residual_figure(res)
     captions["residuals.png"] = "Residuals"
     for lg, sim in zip(res.logs, res.diagnostics["stitched"]):
-        f = f"fit_{lg.name}.png"
+        f = f"fit_{_file_name(lg.name)}.png"
         files[f] = log_figure(lg, sim, f"{lg.name}: measured vs simulated")
         captions[f] = f"Fit: {lg.name}"
     val = res.diagnostics.get("validation")
     if val:
         for lg, sim in zip(val["logs"], val["stitched"]):
-            f = f"validation_{lg.name}.png"
+            f = f"validation_{_file_name(lg.name)}.png"
             files[f] = log_figure(lg, sim, f"{lg.name} (held out): measured vs predicted")
             captions[f] = f"Held-out: {lg.name}"
-    files["report.md"] = report_markdown(res, captions)
+    files["report.md"] = report_markdown(res, captions, free_run(res))
     for name, data in files.items():
         jsonfiles.write_atomic(out_dir / name, data)
     return out_dir / "report.md"

@@ -101,6 +101,9 @@ def test_fit_metrics_report_and_validation(run):
         assert (rep / f).stat().st_size > 5000, f
         assert f"({f})" in text
     assert "synthetic" in text and "| beta_e |" in text and "Held-out" in text
+    # the free-run fit beside the multiple-shooting one, a row per log
+    free = text.split("## Free-run fit per log")[1].split("##")[0]
+    assert sum(line.startswith("| ext_") or line.startswith("| ret_") for line in free.splitlines()) == 12
 
 
 def test_identified_params_reproduce_the_logged_closed_loop_runs(run, tmp_path):

@@ -158,3 +158,26 @@ def test_identify_drops_duplicates_and_keys_results_by_id(tmp_path):
     res.save(tmp_path / "p.json")
     assert _finite_json((tmp_path / "p.json").read_text())
     assert "identification of 3 log(s): failed" in str(res)
+
+
+def test_free_run_fit_tells_the_true_plant_from_a_wrong_one(bundled):
+    """The report's free run (the logged command, no restarts): the truth of the bundled logs
+    predicts the pressures far better than the truth with beta_e x0.5."""
+    from types import SimpleNamespace
+
+    from identification import segment_logs
+    from identification.report import free_run
+
+    truth = plant_files.load_params(LOGS / "truth.json")
+    logs = [bundled[2], bundled[10]]
+
+    def fr(p):
+        res = SimpleNamespace(logs=logs, params=p, fit={"model": {}},
+                              diagnostics={"segs": segment_logs(logs, p)})
+        return free_run(res)
+
+    good, bad = fr(truth), fr(truth._replace(beta_e=0.5 * truth.beta_e))
+    assert set(good) == {lg.name for lg in logs}
+    for name in good:
+        for c in ("p1", "p2"):
+            assert good[name][c] < 0.3 and bad[name][c] > 2 * good[name][c], (name, c, good, bad)
