@@ -246,6 +246,8 @@ def identify_main(args) -> int:
         v = float(getattr(res.params, name))
         lo, hi = res.intervals.get(name, (float("nan"), float("nan")))
         print(f"{name:>12s} {v:12.5g} {se:11.3g}   [{lo:.5g}, {hi:.5g}]")
+    for name, h in res.held.items():  # not estimated: a value, never an error or interval
+        print(f"{name:>12s} {h['value']:12.5g} {'held':>11s}   ({h.get('why', 'held')})")
     for w in res.warnings:
         print(f"warning: {w}", file=sys.stderr)
     print(f"verdict: {res.status}", file=sys.stderr)
