@@ -323,33 +323,30 @@ def worker_gradient(a) -> dict:
     t = time.perf_counter()
     fwd_c = fwd.lower(theta0, batch).compile()
     t_cf = time.perf_counter() - t
-    from hydroarc_jax import rollout as ro
+    from benchmarks.variants import VARIANTS, gradient_variant
 
     # "stored": what the tuner runs (sub-step states kept, hand-written adjoint of the plant's
     # right-hand side); "stored_autodiff": the same with jax.vjp of the sub-step (the code
-    # before the hand adjoint, selected at trace time); "recompute": the plain checkpoint.
-    variants = {"stored": (True, "hand"), "stored_autodiff": (True, "autodiff"),
-                "recompute": ("recompute", "hand")}
+    # before the hand adjoint); "recompute": the plain checkpoint (benchmarks/variants.py)
+    variants = VARIANTS
     comp, t_cg = {}, {}
-    for k, (ck, adj) in variants.items():
-        ro.SUBSTEP_ADJOINT = adj
-        vg = jax.jit(jax.value_and_grad(lambda th, b, ck=ck: loss(th, b, checkpoint=ck)))
-        t = time.perf_counter()
-        comp[k] = vg.lower(theta0, batch).compile()
-        t_cg[k] = time.perf_counter() - t
+    for k in variants:
+        with gradient_variant(k):
+            vg = jax.jit(jax.value_and_grad(lambda th, b: loss(th, b, checkpoint=True)))
+            t = time.perf_counter()
+            comp[k] = vg.lower(theta0, batch).compile()
+            t_cg[k] = time.perf_counter() - t
     # further compiles of each variant in rotated order (a fresh trace each time, so XLA
     # compiles again): compile times follow the machine's load, so one of each says little
     t_all = {k: [v] for k, v in t_cg.items()}
     keys = list(variants)
     for r in range(1, a.compile_repeats):
         for k in keys[r % len(keys):] + keys[:r % len(keys)]:
-            ck, adj = variants[k]
-            ro.SUBSTEP_ADJOINT = adj
-            vg = jax.jit(jax.value_and_grad(lambda th, b, ck=ck: loss(th, b, checkpoint=ck)))
-            t = time.perf_counter()
-            vg.lower(theta0, batch).compile()
-            t_all[k].append(time.perf_counter() - t)
-    ro.SUBSTEP_ADJOINT = "hand"
+            with gradient_variant(k):
+                vg = jax.jit(jax.value_and_grad(lambda th, b: loss(th, b, checkpoint=True)))
+                t = time.perf_counter()
+                vg.lower(theta0, batch).compile()
+                t_all[k].append(time.perf_counter() - t)
     _timed(fwd_c, theta0, batch)
     for c in comp.values():
         _timed(c, theta0, batch)

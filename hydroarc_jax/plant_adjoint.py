@@ -1,4 +1,4 @@
-"""Hand-written adjoint of one RK4 sub-step of the truth plant (issue 13).
+"""Hand-written adjoint of one RK4 sub-step of the truth plant.
 
 Reverse mode through the rollout spends most of its time in the backward pass of the RK4
 sub-steps: XLA's transposed graph of :func:`hydroarc_jax.plant._rhs` (nested forward-mode
@@ -193,8 +193,7 @@ def substep_vjp(c, u, dt, p: PlantParams, config: PlantConfig, ct):
     recomputes every earlier stage's cheap chains inside each later consumer: about twice
     the elementwise operations per sub-step), then the four stage adjoints run
     backward as straight-line code (a second rolled loop there costs more in per-kernel
-    overhead than it saves: tuner gradient at batch 256, 0.2 s, measured 0.124 s against
-    0.136 s both rolled and 0.179 s both straight-line; ``jax.vjp``: 0.217 s)."""
+    overhead than it saves; the measurements are in docs/performance.md)."""
     h = jnp.array([0.5 * dt, 0.5 * dt, dt, 0.0])  # stage i+1 = c + h[i] k_i
     wk = jnp.array([1.0, 2.0, 2.0, 1.0])  # RK4 weights (the sum as in plant._rk4_components)
 

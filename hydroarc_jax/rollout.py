@@ -230,9 +230,8 @@ def _plant_step(s, u_V, Ts, truth: PlantParams, config: PlantConfig):
     each RK4 sub-step and the new state (both named :data:`_SAVED`; 30 floats per scenario
     and period). Reverse mode then runs each sub-step's vjp (which recomputes that sub-step's
     four stages) straight from the stored sub-step states: the plant's forward integration of
-    the period is not repeated in the backward pass, as it is with a plain
-    ``jax.checkpoint`` of the body (``checkpoint="recompute"``). Issue 13: 0.89-0.92x the
-    gradient's time at batch 256, equal gradients to 1e-15 relative."""
+    the period is not repeated in the backward pass, as it would be with a plain
+    ``jax.checkpoint`` of the body."""
     u_c = jnp.clip(u_V, -truth.u_max, truth.u_max)
     dt = Ts / config.n_substeps
     c = _substeps(plant._unpack(s), u_c, truth, dt, config)
@@ -255,8 +254,8 @@ def _substeps_fwd(c, u, truth, dt, config):
     The rule is defined with ``symbolic_zeros``: whether any truth-plant parameter is
     differentiated is recorded in the residuals' structure (an empty tuple when none is),
     so that the backward rule traces the parameters' vjp only when it is needed (the
-    tuner: never; tracing and lowering it cost 0.2-0.3 s of the tuner gradient's ~2 s of
-    lowering, the compiled program being the same: XLA removed it anyway)."""
+    tuner: never; XLA would drop it from the compiled program anyway, but tracing and
+    lowering it are not free)."""
     leaves = jax.tree_util.tree_leaves(truth, is_leaf=lambda x: isinstance(x, CustomVJPPrimal))
     perturbed = any(leaf.perturbed for leaf in leaves)
     c, u, truth = (custom_vjp_primal_tree_values(a) for a in (c, u, truth))
@@ -265,26 +264,19 @@ def _substeps_fwd(c, u, truth, dt, config):
     return c_new, (checkpoint_name(inputs, _SAVED), u, truth, ((),) if perturbed else ())
 
 
-#: How :func:`_substeps_bwd` gets the state and command cotangents of a sub-step:
-#: ``"hand"`` from the hand-written adjoint of the right-hand side
-#: (:mod:`hydroarc_jax.plant_adjoint`; issue 13), ``"autodiff"`` from ``jax.vjp`` of the
-#: sub-step (the code before; read at trace time, kept for the benchmark's comparison).
-#: Valve orders other than 0, 1, 2 always use ``jax.vjp``.
-SUBSTEP_ADJOINT = "hand"
-
-
 def _substeps_bwd(dt, config, res, ct):
     """Backward rule: the sub-steps' vjps in reverse order from the stored sub-step states
     (cotangents for the state, the command and the truth plant's parameters).
 
     The state and command cotangents come from the hand-written adjoint
     (:func:`hydroarc_jax.plant_adjoint.substep_vjp`: one compact set of formulas instead of
-    XLA's transposed graph of the right-hand side); the parameters' from ``jax.vjp`` of the
-    sub-step with the state held, traced only when a parameter is differentiated (the
-    tuner differentiates none)."""
+    XLA's transposed graph of the right-hand side; valve orders other than 0, 1, 2 use
+    ``jax.vjp`` of the sub-step); the parameters' from ``jax.vjp`` of the sub-step with the
+    state held, traced only when a parameter is differentiated (the tuner differentiates
+    none)."""
     inputs, u, truth, perturbed = res
     ct = tuple(jnp.zeros(z.shape, z.dtype) if isinstance(z, SymbolicZero) else z for z in ct)
-    hand = SUBSTEP_ADJOINT == "hand" and config.valve_order in (0, 1, 2)
+    hand = config.valve_order in (0, 1, 2)
     step = lambda cc, uu, tr: plant._rk4_components(cc, uu, dt, tr, config)
     zero_tr = jax.tree_util.tree_map(jnp.zeros_like, truth)
 
@@ -336,7 +328,7 @@ def _bounds_of(controller):
 
 def rollout(controller, truth: PlantParams, state0, x_ref, noise,
             sensor_params: SensorParams = SensorParams(), config: PlantConfig = PlantConfig(),
-            record: bool = True, checkpoint: bool | str = False, hold=None,
+            record: bool = True, checkpoint: bool = False, hold=None,
             settle_s=SETTLE_S, spectrum: bool | None = None):
     """Simulate the closed loop.
 
@@ -350,11 +342,10 @@ def rollout(controller, truth: PlantParams, state0, x_ref, noise,
       checkpoint: wrap the scan body in ``jax.checkpoint`` so reverse-mode differentiation
         stores only the small carry per step and recomputes the step on the way back
         (memory O(T * carry) instead of O(T * every intermediate), about one extra forward).
-        ``True`` also keeps the plant's sub-step states (:func:`_plant_step`), so the
-        backward pass does not integrate the plant again; ``"recompute"`` is the plain
-        checkpoint (the previous behaviour, kept for comparison). Both give the same
-        numbers; neither supports forward-mode differentiation through the rollout with
-        ``True`` (a ``custom_vjp`` inside): use ``False`` or ``"recompute"`` for jvp/jacfwd.
+        The checkpointed body also keeps the plant's sub-step states (:func:`_plant_step`),
+        so the backward pass does not integrate the plant again. Same numbers as ``False``;
+        forward-mode differentiation (jvp/jacfwd) needs ``False`` (a ``custom_vjp``
+        inside).
       hold: (t_start, t_end) of the standstill window in seconds (traceable scalars, so a
         batch can give each scenario its own); None: :func:`default_hold_window` of x_ref.
         ``(inf, inf)`` turns the window off.
@@ -365,8 +356,8 @@ def rollout(controller, truth: PlantParams, state0, x_ref, noise,
 
     Returns (series or None, Metrics). Pure; jit and vmap it (see :func:`rollout_jit`).
     """
-    if checkpoint not in (False, True, "recompute"):
-        raise ValueError(f"checkpoint must be True, False or 'recompute', not {checkpoint!r}")
+    if checkpoint not in (False, True):
+        raise ValueError(f"checkpoint must be True or False, not {checkpoint!r}")
     Ts = controller.Ts
     sp = sensor_params
     sens0 = sensors.init(state0, noise[0], sp)
@@ -375,7 +366,7 @@ def rollout(controller, truth: PlantParams, state0, x_ref, noise,
     refs = filter_sequence(controller.reference_init(ctrl0, y0), x_ref, controller.gains.wf, Ts)
     n = x_ref.shape[0]
     u_max = truth.u_max
-    stored = bool(checkpoint) and checkpoint != "recompute"
+    stored = bool(checkpoint)
     spectrum = (not checkpoint) if spectrum is None else bool(spectrum)
     if hold is None:
         hold = default_hold_window(x_ref, Ts)
@@ -454,8 +445,6 @@ def rollout(controller, truth: PlantParams, state0, x_ref, noise,
     if stored:
         body = jax.checkpoint(body, prevent_cse=False,
                               policy=jax.checkpoint_policies.save_only_these_names(_SAVED))
-    elif checkpoint:
-        body = jax.checkpoint(body, prevent_cse=False)
     carry0 = (state0, sens0, ctrl0, _init_acc(state0), jnp.array(-1), jnp.array(0),
               _init_hold())
     steps = jnp.arange(n)

@@ -1,6 +1,7 @@
-"""The tuner's gradient (``rollout(checkpoint=True)`` under vmap, issue 13): equal to the
-gradient of the un-checkpointed rollout (another reverse-mode path) to 1e-10 relative and to
-central finite differences of the forward pass, on a small batch of the tuner's loss."""
+"""The tuner's gradient (``rollout(checkpoint=True)`` under vmap): equal to the gradient of
+the un-checkpointed rollout (another reverse-mode path) to 1e-10 relative and to central
+finite differences of the forward pass, on a small batch of the tuner's loss; (slow) equal to
+the earlier implementations the benchmark compares against (``benchmarks/variants.py``)."""
 
 import jax
 import jax.numpy as jnp
@@ -31,17 +32,15 @@ def _problem(horizon_s=0.3):
 
 
 def test_checkpointed_gradient_equals_plain_reverse_mode_and_finite_differences():
-    """The tuner's path (``checkpoint=True``) against no checkpoint, the plain checkpoint
-    (``"recompute"``, the implementation before issue 13's change) and central differences."""
+    """The tuner's path (``checkpoint=True``) against no checkpoint and central
+    differences."""
     loss, theta0 = _problem()
     (v_ck, m_ck), g_ck = jax.jit(jax.value_and_grad(lambda t: loss(t, True), has_aux=True))(theta0)
     (v_pl, m_pl), g_pl = jax.jit(jax.value_and_grad(lambda t: loss(t, False), has_aux=True))(theta0)
-    (v_rc, _), g_rc = jax.jit(jax.value_and_grad(lambda t: loss(t, "recompute"), has_aux=True))(theta0)
     g_ck, g_pl = np.asarray(g_ck), np.asarray(g_pl)
     scale = np.max(np.abs(g_pl))
     assert scale > 0 and np.all(np.isfinite(g_ck))
     assert np.max(np.abs(g_ck - g_pl)) <= 1e-10 * scale, (g_ck, g_pl)
-    assert np.max(np.abs(g_ck - np.asarray(g_rc))) <= 1e-10 * scale, (g_ck, g_rc)
     assert abs(float(v_ck) - float(v_pl)) <= 1e-12 * abs(float(v_pl))
     for a, b in zip(jax.tree_util.tree_leaves(m_ck), jax.tree_util.tree_leaves(m_pl)):
         a, b = np.asarray(a, float), np.asarray(b, float)
@@ -62,9 +61,11 @@ def test_checkpointed_gradient_equals_plain_reverse_mode_and_finite_differences(
 @pytest.mark.slow
 def test_stored_substeps_path_equals_plain_checkpoint_and_no_checkpoint():
     """``checkpoint=True`` (sub-step states kept, :func:`hydroarc_jax.rollout._plant_step`),
-    ``"recompute"`` (plain ``jax.checkpoint`` of the body) and ``False``: the same metrics
-    and the same gradient with respect to gains *and* truth-plant parameters (the custom vjp
-    returns the plant's cotangents too), for the ideal, first- and second-order valve."""
+    the plain ``jax.checkpoint`` of the body and the ``jax.vjp`` sub-step adjoint
+    (``benchmarks/variants.py``), and ``False``: the same metrics and the same gradient with
+    respect to gains *and* truth-plant parameters (the custom vjp returns the plant's
+    cotangents too), for the ideal and the second-order valve."""
+    from benchmarks.variants import gradient_variant
     from hydroarc_jax import ArcGains, PlantConfig, PlantParams, SensorParams, plant
     from hydroarc_jax.controllers import make_controller
     from hydroarc_jax.experiments import get_experiment
@@ -91,17 +92,21 @@ def test_stored_substeps_path_equals_plain_checkpoint_and_no_checkpoint():
     for order in (0, 2):
         config = PlantConfig(valve_order=order)
         out = {}
-        for ck in (True, False) if order == 0 else (True, "recompute"):
-            (v, m), g = jax.jit(jax.value_and_grad(
-                lambda z, ck=ck: metrics(z, ck, config), has_aux=True))(z0)
-            out[ck] = (float(v), m, np.asarray(g))
-        (v1, m1, g1), (v2, m2, g2) = out.values()
+        refs = ((False, "stored"),) if order == 0 else ((True, "recompute"),
+                                                         (True, "stored_autodiff"))
+        for ck, variant in ((True, "stored"),) + refs:
+            with gradient_variant(variant):
+                (v, m), g = jax.jit(jax.value_and_grad(
+                    lambda z, ck=ck: metrics(z, ck, config), has_aux=True))(z0)
+            out[ck, variant] = (float(v), m, np.asarray(g))
+        (v1, m1, g1), *others = out.values()
         assert np.all(np.isfinite(g1)) and np.all(g1 != 0.0), (order, g1)
-        assert np.max(np.abs(g1 - g2)) <= 1e-10 * np.max(np.abs(g2)), (order, g1, g2)
-        assert abs(v1 - v2) <= 1e-12 * abs(v2)
-        for a, b in zip(jax.tree_util.tree_leaves(m1), jax.tree_util.tree_leaves(m2)):
-            a, b = np.asarray(a, float), np.asarray(b, float)
-            assert np.all(np.abs(a - b) <= 1e-12 * np.maximum(1.0, np.abs(b))), (order, a, b)
+        for v2, m2, g2 in others:
+            assert np.max(np.abs(g1 - g2)) <= 1e-10 * np.max(np.abs(g2)), (order, g1, g2)
+            assert abs(v1 - v2) <= 1e-12 * abs(v2)
+            for a, b in zip(jax.tree_util.tree_leaves(m1), jax.tree_util.tree_leaves(m2)):
+                a, b = np.asarray(a, float), np.asarray(b, float)
+                assert np.all(np.abs(a - b) <= 1e-12 * np.maximum(1.0, np.abs(b))), (order, a, b)
 
 
 def test_checkpoint_argument_is_checked():
