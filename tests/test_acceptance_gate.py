@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 
 from hydroarc_jax import gains_files
@@ -22,10 +23,36 @@ DEMO = ArcGains(kp=28.8, k2s=23.7, k3s=26.8, gamma=(0.0113, 0.443, 0.0, 0.0, 0.0
 CHATTY = ArcGains(kp=40.0, gamma=(0.01, 0.015, 0.0, 0.0, 0.0, 0.0))
 
 
+def _memoised(evaluate):
+    """``tuning.validate.evaluate`` that runs each distinct (gains, settings) once: the paper
+    gains are the initial set of all three reports and the tuned set of one (4 of the 6
+    evaluations, 90 full-length rollouts each); a repeat gets copies of the first results."""
+    import copy
+
+    cache = {}
+
+    def run(controller, gains, *args, rows=None, **kw):
+        key = (controller, repr([np.asarray(v, dtype=float).tolist() for v in gains]),
+               repr(args), repr(sorted(kw.items())))
+        if key not in cache:
+            got = []
+            cache[key] = (evaluate(controller, gains, *args, rows=got, **kw), got)
+        out, got = copy.deepcopy(cache[key])
+        if rows is not None:
+            rows.extend(got)
+        return out
+
+    return run
+
+
 @pytest.fixture(scope="module")
 def reports():
-    return {"demo": validate("arc1", DEMO, PAPER), "same": validate("arc1", PAPER, PAPER),
-            "chatty": validate("arc1", CHATTY, PAPER)}
+    import tuning.validate as tv
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(tv, "evaluate", _memoised(tv.evaluate))
+        return {"demo": validate("arc1", DEMO, PAPER), "same": validate("arc1", PAPER, PAPER),
+                "chatty": validate("arc1", CHATTY, PAPER)}
 
 
 def _failed(rep, kind=None):
