@@ -393,6 +393,9 @@ def export_entries(controller: str, gains, params, *, Ts: float = DEFAULT_TS,
     ]
     for name, unit, desc in _PLANT:
         out.append(E("plant", name, float(getattr(params, name)), unit, desc))
+    if "k4" in gain_specs(controller):  # a valve-aware law: its observer's valve model
+        out.append(E("plant", "valve_hz", float(params.valve_hz), "Hz",
+                     "nominal valve bandwidth the spool observer assumes"))
     if is_arc(controller):
         for name, v, unit, desc in scaled_constants(params):
             out.append(E("derived", name, float(v), unit, desc + " (scaled model, spec 2)"))
@@ -542,10 +545,25 @@ def _c_value(v) -> str:
     raise ValueError(f"cannot write {v!r} to C")
 
 
-def c_macro_name(e: Entry) -> str:
-    prefix = {"meta": "", "gains": "", "adaptation": "", "scaling": "",
-              "reference_filter": "REF_", "plant": "PLANT_", "derived": "SCALED_"}[e.section]
-    return f"HYDROARC_{prefix}{e.name.upper()}"
+#: The one naming scheme of the constants of every C artifact (this module's c-header and
+#: the generated controller, whose Structured Text uses the same names without the
+#: ``HYDROARC_`` prefix): section prefix + upper-case name, then ``_i`` / ``_i_j`` for an
+#: element of a vector / matrix. The sections below ``derived`` hold what only the
+#: generated controller carries (its velocity estimator, measurement limits, status bits).
+CONSTANT_PREFIX = {"meta": "", "gains": "", "adaptation": "", "scaling": "",
+                   "reference_filter": "REF_", "plant": "PLANT_", "derived": "SCALED_",
+                   "sensor": "SENSOR_", "limits": "LIMIT_", "status": "STATUS_"}
+
+
+def constant_name(section: str, name: str, index=()) -> str:
+    """The schema's name (without ``HYDROARC_``) of ``name`` in ``section``, element
+    ``index`` (a tuple; empty for the whole quantity)."""
+    return (CONSTANT_PREFIX[section] + name.upper()
+            + "".join(f"_{int(i)}" for i in index))
+
+
+def c_macro_name(e: Entry, index=()) -> str:
+    return "HYDROARC_" + constant_name(e.section, e.name, index)
 
 
 def _flatten(prefix, v, out):
@@ -597,6 +615,10 @@ def to_c_header(entries) -> str:
                 lines.append(f"#define {name}_LEN {rows}")
         lines.append(f"/* {comment} */")
         lines.append(f"#define {name} {_c_value(v)}")
+        if isinstance(v, list):  # and element by element, the generated controller's names
+            for idx in np.ndindex(np.shape(v)):
+                x = v[idx[0]] if len(idx) == 1 else v[idx[0]][idx[1]]
+                lines.append(f"#define {c_macro_name(e, idx)} {_c_value(x)}")
     # A declaration, so that the header alone is not an empty translation unit (-pedantic).
     lines += ["", "enum hydroarc_export_info { HYDROARC_EXPORT_FORMAT_VERSION = 1 };", "",
               "#endif /* HYDROARC_EXPORT_H */", ""]

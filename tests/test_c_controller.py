@@ -93,7 +93,9 @@ class CLib:
         relative to max(1, |value|), or to max(scale, |value|) with ``scale`` (S,))."""
         raw = np.ascontiguousarray(raw, dtype=np.float64)
         buf, s = self.new_state()
-        view = np.ctypeslib.as_array((ctypes.c_double * (self.size // 8)).from_buffer(buf))
+        # the reals at the start of the struct (its status fields follow)
+        n_real = states.shape[1] if states is not None else 1
+        view = np.ctypeslib.as_array((ctypes.c_double * n_real).from_buffer(buf))
         base = raw.ctypes.data
         step = self.lib.hydroarc_step
         self.lib.hydroarc_init(s, base, float(xld[0]))
@@ -368,7 +370,8 @@ def test_generated_sources_are_plain_c99_with_exact_constants(build, name):
     assert re.search(r"size_t hydroarc_state_size\(void\);", h)
     assert "void hydroarc_init(hydroarc_state *s, const double y0[4], double xLd0);" in h
     assert "double hydroarc_step(hydroarc_state *s, const double y[4], double xLd);" in h
-    assert "HYDROARC_BD_ALPHA_F" in h and "HYDROARC_V_CHANNEL_LIMIT" in h
+    assert "HYDROARC_SENSOR_BD_ALPHA_F" in h and "HYDROARC_SENSOR_V_CHANNEL_LIMIT" in h
+    assert "uint16_t hydroarc_status(const hydroarc_state *s);" in h
     assert ("HYDROARC_KP_F" in h) and ("HYDROARC_GAMMA_1_F" in h) == (name != "pid")
     # the gains are the gains: the header's KP is the file's value to the last bit
     kp = gains_files.load_gains(None, name)[1]
@@ -396,8 +399,9 @@ def test_generated_sources_are_plain_c99_with_exact_constants(build, name):
 
 def test_state_size_and_provenance(build):
     for name, n_ctrl in (("arc1", 7), ("arc2", 7), ("pid", 1)):
-        assert build[name]["double"].size == 8 * (6 + n_ctrl)
-        assert build[name]["float"].size == 4 * (6 + n_ctrl)
+        # the reals, then the status word and three flags (padded to 8 bytes)
+        assert build[name]["double"].size == 8 * (6 + n_ctrl) + 8
+        assert build[name]["float"].size == 4 * (6 + n_ctrl) + 8
         prov = build[name]["double"].lib.hydroarc_provenance().decode()
         assert f"hydroarc_jax_version: {__version__}" in prov
         assert "gains_sha256: " + "0" * 64 in prov and f"controller: {name}" in prov
@@ -442,7 +446,7 @@ def test_write_refuses_a_foreign_folder_and_rewrites_its_own(tmp_path):
     foreign = tmp_path / "foreign"
     foreign.mkdir()
     (foreign / "notes.txt").write_text("mine")
-    with pytest.raises(InputError, match="not a previous c-controller export"):
+    with pytest.raises(InputError, match="not a previous export"):
         write_c_controller(foreign, "pid", g, PARAMS)
     assert sorted(p.name for p in foreign.iterdir()) == ["notes.txt"]
     afile = tmp_path / "a_file"

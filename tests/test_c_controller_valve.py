@@ -135,7 +135,7 @@ def test_replay_commands_equal_jax_within_1e_9_volt(setup, name):
     rec = setup[name]
     xrefs = setup["inputs"][2]
     # the C struct holds the flattened state: est, ref, then every leaf
-    assert rec["double"].size == 8 * rec["state"].shape[-1]
+    assert rec["double"].size == 8 * rec["state"].shape[-1] + 8  # + status word and flags
     worst, worst_state = 0.0, 0.0
     for c, (exp_name, payload, _, n) in enumerate(CASES):
         u_c, state_err = _replay(rec["double"], rec, xrefs, c)
@@ -232,7 +232,7 @@ def test_header_has_every_gain_field_to_the_last_bit(setup):
         for macro, val in zip(names, np.ravel(v)):
             lit = re.escape(abs(float(val)).hex())
             assert re.search(rf"#define HYDROARC_{macro}\s+\(?-?{lit}\)?\n", h), macro
-    assert re.search(rf"#define HYDROARC_MODEL_VALVE_HZ\s+{re.escape(float(PARAMS.valve_hz).hex())}",
+    assert re.search(rf"#define HYDROARC_PLANT_VALVE_HZ\s+{re.escape(float(PARAMS.valve_hz).hex())}",
                      h)
     c = (setup["arc1v"]["dir"] / "hydroarc_controller.c").read_text()
     assert "arc_valve.py" in c and "du_d/dt is one more jax.jvp" in c.replace("\n * ", " ")

@@ -31,6 +31,7 @@ import dataclasses
 import importlib.resources
 import json
 import math
+import re
 from pathlib import Path
 
 import jax
@@ -38,6 +39,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import __version__
+from ..export import constant_name
 from ..controllers import SC3, SC4, controller_spec, make_controller
 from ..controllers.arc_valve import VALVE_VARIANTS
 from ..controllers.arc import scaled_model
@@ -46,7 +48,7 @@ from ..gains_files import gains_from_dict
 from ..jsonfiles import write_atomic
 from ..params import ArcGains, PlantParams, SensorParams
 from ..reference import discretize, filter_matrices
-from .jaxpr_to_c import real_literal, translate
+from .jaxpr_to_c import C, ST, st_literal, translate
 
 #: The files of an export, in the order :func:`write_c_controller` returns them.
 FILES = ("hydroarc_controller.h", "hydroarc_controller.c", "main.c", "Makefile", "README.md")
@@ -166,32 +168,34 @@ def _state_layout(ctrl):
     return [(n, tuple(np.shape(v))) for n, (_, v) in zip(names, with_paths)], treedef
 
 
-def _field_exprs(field, shape):
+def _targets(field, shape):
+    """(field, index) of each scalar of a state field (index None for a scalar field)."""
     if shape == ():
-        return f"s->{field}"
+        return [(field, None)]
     if len(shape) != 1:
         raise NotImplementedError(f"state field {field} of shape {shape}")
-    return [f"s->{field}[{i}]" for i in range(shape[0])]
+    return [(field, i) for i in range(shape[0])]
 
 
-def _store_lines(targets, exprs, indent="    "):
-    """Assignments of computed outputs into the state; outputs that are not statement names
-    (literals, or an input passed through) go through a temporary first, so no store can
-    change a value another store still reads."""
-    lines, pairs = [], []
-    for k, (t, e) in enumerate(zip(targets, exprs)):
-        if t == e:
-            continue
-        if not e.startswith("t") or not e[1:].isdigit():
-            lines.append(f"{indent}const HR_REAL o{k} = {e};")
-            e = f"o{k}"
-        pairs.append((t, e))
-    lines += [f"{indent}{t} = {e};" for t, e in pairs]
-    return lines
+@dataclasses.dataclass
+class LawCode:
+    """The law of one controller, translated into one language: the init body (its outputs:
+    the state's scalars, then the reference filter start) and the step body (command, then
+    the updated state's scalars), with where each output goes."""
+
+    layout: list
+    init: object
+    init_targets: list
+    init_exprs: list
+    step: object
+    step_u: str
+    step_targets: list
+    step_exprs: list
 
 
-def _law_code(ctrl):
-    """(init body lines, step body lines, state layout) generated from the jaxprs."""
+def _law(ctrl, dialect=C, state_ref=None, y_name="y", ref_name="ref") -> LawCode:
+    """Translate ``ctrl.init`` + ``reference_init`` and ``ctrl.step`` into ``dialect``.
+    ``state_ref(field, index)`` spells a state scalar (C: ``s->theta[0]``)."""
     layout, treedef = _state_layout(ctrl)
     y_ex = jnp.array([0.05, 0.0, 1.5e6, 2.8e6])
     ref_ex = jnp.array([0.05, 0.0, 0.0, 0.0])
@@ -204,32 +208,67 @@ def _law_code(ctrl):
         u_V, st, _ = ctrl.step(jax.tree_util.tree_unflatten(treedef, leaves), y, ref)
         return (u_V,) + tuple(jax.tree_util.tree_leaves(st))
 
-    y_in = [f"y[{i}]" for i in range(4)]
-    cj = jax.make_jaxpr(init_fn)(y_ex)
-    body = translate(cj, [y_in])
-    targets, exprs = [], []
+    def spell(field, shape):
+        t = [state_ref(f, i) for f, i in _targets(field, shape)]
+        return t[0] if shape == () else t
+
+    y_in = [f"{y_name}[{i}]" for i in range(4)]
+    body = translate(jax.make_jaxpr(init_fn)(y_ex), [y_in], dialect, "i" if dialect is ST
+                     else "t")
+    i_targets, i_exprs = [], []
     for (field, shape), out in zip(layout + [("ref", (3,))], body.outputs):
-        t = _field_exprs(field, shape)
-        targets += [t] if isinstance(t, str) else t
-        exprs += list(np.asarray(out, dtype=object).ravel())
-    init_lines = body.lines() + _store_lines(targets, exprs)
+        i_targets += _targets(field, shape)
+        i_exprs += list(np.asarray(out, dtype=object).ravel())
+    init = body
 
     leaves0 = tuple(jax.tree_util.tree_leaves(ctrl.init(y_ex)))
     cj = jax.make_jaxpr(step_fn)(leaves0, y_ex, ref_ex)
-    state_in = [_field_exprs(f, sh) for f, sh in layout]
-    body = translate(cj, state_in + [y_in, [f"ref[{i}]" for i in range(4)]])
-    u_expr = body.outputs[0].item()
-    targets, exprs = [], []
+    state_in = [spell(f, sh) for f, sh in layout]
+    body = translate(cj, state_in + [y_in, [f"{ref_name}[{i}]" for i in range(4)]], dialect)
+    s_targets, s_exprs = [], []
     for (field, shape), out in zip(layout, body.outputs[1:]):
-        t = _field_exprs(field, shape)
-        targets += [t] if isinstance(t, str) else t
-        exprs += list(np.asarray(out, dtype=object).ravel())
-    step_lines = body.lines()
-    if not (u_expr.startswith("t") and u_expr[1:].isdigit()):
+        s_targets += _targets(field, shape)
+        s_exprs += list(np.asarray(out, dtype=object).ravel())
+    return LawCode(layout, init, i_targets, i_exprs, body, body.outputs[0].item(), s_targets,
+                   s_exprs)
+
+
+def _c_state(field, index):
+    return f"s->{field}" if index is None else f"s->{field}[{index}]"
+
+
+def _store_lines(body, targets, exprs, indent="    ", assign="{t} = {e};",
+                 temp="const HR_REAL {o} = {e};"):
+    """Assignments of computed outputs into the state; outputs that are not statement names
+    (literals, or an input passed through) go through a temporary first, so no store can
+    change a value another store still reads."""
+    lines, pairs = [], []
+    for k, (t, e) in enumerate(zip(targets, exprs)):
+        if t == e:
+            continue
+        if not body.is_name(e):
+            lines.append(indent + temp.format(o=f"o{k}", e=e))
+            e = f"o{k}"
+        pairs.append((t, e))
+    lines += [indent + assign.format(t=t, e=e) for t, e in pairs]
+    return lines
+
+
+def _law_code(ctrl):
+    """(init body lines, step body lines, state layout) of the C law."""
+    law = _law(ctrl, C, _c_state)
+    c_t = [_c_state(f, i) if f != "ref" else f"s->ref[{i}]" for f, i in law.init_targets]
+    init_lines = law.init.lines() + _store_lines(law.init, c_t, law.init_exprs)
+    u_expr = law.step_u
+    step_lines = law.step.lines()
+    if not law.step.is_name(u_expr):
         step_lines.append(f"    const HR_REAL u_out = {u_expr};")
         u_expr = "u_out"
-    step_lines += _store_lines(targets, exprs) + [f"    return {u_expr};"]
-    return init_lines, step_lines, layout
+    # a non-finite command leaves the state as it was (hydroarc_step then commands 0 V)
+    step_lines.append(f"    if (!isfinite({u_expr})) {{\n        return {u_expr};\n    }}")
+    step_lines += _store_lines(law.step, [_c_state(f, i) for f, i in law.step_targets],
+                               law.step_exprs) + [f"    return {u_expr};"]
+    return init_lines, step_lines, law.layout
 
 
 # -- constants ---------------------------------------------------------------------------
@@ -240,11 +279,50 @@ _filter_matrices = jax.jit(filter_matrices)
 _lowpass_pole = jax.jit(lambda hz, Ts: jnp.exp(-2.0 * jnp.pi * hz * Ts), static_argnums=1)
 
 
+#: The status word of ``hydroarc_step`` / the function block: (name, bit, meaning). Bits
+#: 0..10 are faults: the sample's command is 0 V (the valve centred) and the controller's
+#: state is left as it was (estimator, reference filter, law state: the adaptation freezes).
+STATUS_BITS = (
+    ("X_NONFINITE", 0, "position reading x is NaN or infinite"),
+    ("V_NONFINITE", 1, "velocity reading v is NaN or infinite"),
+    ("P1_NONFINITE", 2, "pressure reading p1 is NaN or infinite"),
+    ("P2_NONFINITE", 3, "pressure reading p2 is NaN or infinite"),
+    ("XDES_NONFINITE", 4, "desired position is NaN or infinite"),
+    ("X_RANGE", 5, "x outside [LIMIT_X_MIN, LIMIT_X_MAX]"),
+    ("V_RANGE", 6, "|v| above LIMIT_V_MAX"),
+    ("P1_RANGE", 7, "p1 outside [LIMIT_P_MIN, LIMIT_P_MAX]"),
+    ("P2_RANGE", 8, "p2 outside [LIMIT_P_MIN, LIMIT_P_MAX]"),
+    ("XDES_RANGE", 9, "desired position outside [LIMIT_X_MIN, LIMIT_X_MAX]"),
+    ("LAW_NONFINITE", 10, "the law computed a non-finite command from valid readings"),
+    ("FAULT_SEEN", 15, "a fault occurred since init (cleared only by init / reset)"),
+)
+STATUS_FAULT_MASK = sum(1 << b for n, b, _ in STATUS_BITS if n != "FAULT_SEEN")
+
+
+def measurement_limits(params: PlantParams, sensor_params: SensorParams = SensorParams()
+                       ) -> dict:
+    """The ranges outside which a reading is a fault: what the plant cannot do, widened by
+    five standard deviations of the sensor's noise (a valid reading near a bound must not
+    trip). x and the desired position: the stroke with 10 % margin either side; v: twice the
+    no-load piston speed at full command; p1, p2: from -1 bar gauge (vacuum) to 1.5 Ps."""
+    sp = sensor_params
+    stroke, margin = float(params.stroke), 0.1 * float(params.stroke)
+    v_free = float(params.kq1) * float(params.u_max) * math.sqrt(float(params.Ps)) / float(
+        params.A1)
+    return {"x_min": -margin - 5.0 * float(sp.sigma_x),
+            "x_max": stroke + margin + 5.0 * float(sp.sigma_x),
+            "v_max": 2.0 * v_free + 5.0 * float(sp.sigma_v),
+            "p_min": -1.0e5 - 5.0 * float(sp.sigma_p),
+            "p_max": 1.5 * float(params.Ps) + 5.0 * float(sp.sigma_p)}
+
+
 def _constants(controller, gains, params, Ts, sp):
-    """[(macro name, float value, comment)] compiled into the header."""
-    c = [("TS", Ts, "sample time, s")]
+    """[(schema name, float value, comment)] compiled into the C header and the ST function
+    block; names from :func:`hydroarc_jax.export.constant_name` (the export's schema)."""
+    n = constant_name
+    c = [(n("meta", "Ts"), Ts, "sample time, s")]
     # every field of the gains NamedTuple (generic: a field added later is exported too);
-    # scalars as HYDROARC_<FIELD>, vectors element by element as HYDROARC_<FIELD>_<i>
+    # scalars as NAME, vectors element by element as NAME_<i>
     for k in gains._fields:
         v = np.asarray(getattr(gains, k), dtype=float)
         if controller == "pid":
@@ -252,49 +330,54 @@ def _constants(controller, gains, params, Ts, sp):
         else:
             note = _GAIN_NOTES.get(k, f"gain {k}")
         if v.ndim == 0:
-            c.append((k.upper(), float(v), note))
+            c.append((n("gains", k), float(v), note))
         else:
             for i, vi in enumerate(v.ravel()):
-                c.append((f"{k.upper()}_{i}", float(vi),
+                c.append((n("adaptation", k, (i,)), float(vi),
                           f"{k}[{i}] (theta{i + 1})" if v.size == 6 else f"{k}[{i}]"))
     if controller != "pid":
-        c += [("SC3", SC3, "pressure scaling, Pa"), ("SC4", SC4, "valve scaling, V")]
+        c += [(n("scaling", "Sc3"), SC3, "pressure scaling, Pa"),
+              (n("scaling", "Sc4"), SC4, "valve scaling, V")]
         fields = ("A1", "A2", "Vh1", "Vh2", "kq1", "kq2", "Ps", "Pr", "J0", "a", "b", "L0",
                   "stroke") + (("valve_hz",) if controller in VALVE_VARIANTS else ())
         for k in fields:
-            c.append((f"MODEL_{k.upper()}", float(getattr(params, k)),
+            c.append((n("plant", k), float(getattr(params, k)),
                       f"nominal model {k} (SI)" if k != "valve_hz" else
                       "nominal valve bandwidth the spool observer assumes, Hz"))
         sm = scaled_model(params)
         for k, v in sm._asdict().items():
-            c.append((f"SCALED_{k.upper()}", float(v), f"scaled model {k} (spec 2)"))
-    c.append(("U_MAX", float(params.u_max), "valve command saturation, V"))
+            c.append((n("derived", k), float(v), f"scaled model {k} (spec 2)"))
+    c.append((n("plant", "u_max"), float(params.u_max), "valve command saturation, V"))
     # the reference filter, computed by the same JAX functions the rollout uses
     wf = jnp.asarray(float(gains.wf))
     Ad, Bd = _discretize(wf, Ts)
     A, B = _filter_matrices(wf)
     Ad, Bd, A, B = (np.asarray(m, dtype=float) for m in (Ad, Bd, A, B))
-    c.append(("FILTER_WF", float(gains.wf), "reference filter (s + wf)^3, rad/s"))
-    for i in range(3):
-        for j in range(3):
-            c.append((f"FILTER_AD_{i}_{j}", float(Ad[i, j]), "ZOH-discretised filter Ad"))
-    for i in range(3):
-        c.append((f"FILTER_BD_{i}", float(Bd[i]), "ZOH-discretised filter Bd"))
-    for j in range(3):
-        c.append((f"FILTER_JERK_A_{j}", float(A[2, j]), "x1d''' = A[2] . r + B[2] xLd"))
-    c.append(("FILTER_JERK_B", float(B[2]), "x1d''' = A[2] . r + B[2] xLd"))
+    for name, m, note in (("A", A, "continuous r' = A r + B xLd (row 2: the jerk)"),
+                          ("B", B, "continuous input vector"),
+                          ("Ad", Ad, "ZOH-discretised filter: r <- Ad r + Bd xLd"),
+                          ("Bd", Bd, "ZOH-discretised input vector")):
+        for idx in np.ndindex(m.shape):
+            c.append((n("reference_filter", name, idx), float(m[idx]),
+                      f"reference filter (s + wf)^3: {note}"))
     # the velocity estimator (hydroarc_jax.sensors.measure), its coefficient as JAX forms it
     alpha = float(_lowpass_pole(jnp.asarray(float(sp.bd_lowpass_hz)), Ts))
     c += [
-        ("V_CHANNEL_LIMIT", float(sp.v_channel_limit),
+        (n("sensor", "v_channel_limit"), float(sp.v_channel_limit),
          "velocity channel used while |v| < this, m/s"),
-        ("BD_LOWPASS_HZ", float(sp.bd_lowpass_hz),
+        (n("sensor", "bd_lowpass_hz"), float(sp.bd_lowpass_hz),
          "low-pass of the backward difference, Hz (two cascaded first-order stages)"),
-        ("BD_ALPHA", alpha, "exp(-2 pi BD_LOWPASS_HZ Ts), the stages' pole"),
-        ("BD_WINDOW_S", float(sp.bd_window_s),
+        (n("sensor", "bd_alpha"), alpha, "exp(-2 pi SENSOR_BD_LOWPASS_HZ Ts), the stages' pole"),
+        (n("sensor", "bd_window_s"), float(sp.bd_window_s),
          "SensorParams.bd_window_s: recorded only; sensors.measure differences over one "
          "sample"),
     ]
+    lim = measurement_limits(params, sp)
+    c += [(n("limits", "x_min"), lim["x_min"], "lowest valid x and desired position, m"),
+          (n("limits", "x_max"), lim["x_max"], "highest valid x and desired position, m"),
+          (n("limits", "v_max"), lim["v_max"], "largest valid |v|, m/s"),
+          (n("limits", "p_min"), lim["p_min"], "lowest valid p1, p2, Pa (gauge)"),
+          (n("limits", "p_max"), lim["p_max"], "highest valid p1, p2, Pa (gauge)")]
     return c
 
 
@@ -315,6 +398,14 @@ def _constants_block(consts) -> str:
         lines.append(f"/* {comment}: {v!r} */")
         lines.append(f"#define {'HYDROARC_' + name:<{width}} {_macro(v, False)}")
         lines.append(f"#define {'HYDROARC_' + name + '_F':<{width}} {_macro(v, True)}")
+    return "\n".join(lines)
+
+
+def _status_block() -> str:
+    lines = [f"#define HYDROARC_STATUS_{name} ((uint16_t)0x{1 << bit:04X}u) /* bit {bit}: "
+             f"{text} */" for name, bit, text in STATUS_BITS]
+    lines.append(f"#define HYDROARC_STATUS_FAULT_MASK ((uint16_t)0x{STATUS_FAULT_MASK:04X}u) "
+                 f"/* any of these: 0 V, state held */")
     return "\n".join(lines)
 
 
@@ -404,7 +495,8 @@ def render_c_controller(controller: str, gains, params: PlantParams, *, Ts: floa
               "PROVENANCE_COMMENT": prov_comment}
     files = {
         "hydroarc_controller.h": _fill(_template("hydroarc_controller.h.in"), {
-            **common, "CONSTANTS": _constants_block(consts), "STATE_FIELDS": state_fields}),
+            **common, "CONSTANTS": _constants_block(consts), "STATUS": _status_block(),
+            "STATE_FIELDS": state_fields}),
         "hydroarc_controller.c": _fill(_template("hydroarc_controller.c.in"), {
             **common,
             "DERIVATIVES_NOTE": "\n * ".join(_wrap(note, 86)),
@@ -419,7 +511,7 @@ def render_c_controller(controller: str, gains, params: PlantParams, *, Ts: floa
         "Makefile": _fill(_template("Makefile.in"), {"MARKER": MARKER}),
         "README.md": _fill(_template("README.md.in"), {
             "MARKER": MARKER, "VERSION": __version__, "CONTROLLER": controller,
-            "CONTROLLER_LONG": _LONG[controller], "STATE_BYTES": str(8 * n_real),
+            "CONTROLLER_LONG": _LONG[controller], "STATE_BYTES": str(8 * n_real + 8),
             "TS": repr(Ts), "U_MAX": repr(float(params.u_max)), "WF": repr(float(gains.wf)),
             "V_LIMIT": repr(float(sensor_params.v_channel_limit)),
             "BD_HZ": repr(float(sensor_params.bd_lowpass_hz)),
@@ -441,12 +533,22 @@ def _wrap(text: str, width: int) -> list:
     return lines + ([cur] if cur else [])
 
 
-def _is_previous_export(folder: Path) -> bool:
-    h = folder / FILES[0]
+def _is_previous_export(folder: Path, first: str = FILES[0]) -> bool:
+    h = folder / first
     try:
         return h.is_file() and MARKER in h.read_text(errors="replace")[:400]
     except OSError:
         return False
+
+
+def _check_folder(out: Path, first: str) -> None:
+    if out.exists():
+        if not out.is_dir():
+            raise InputError("exists and is not a folder", out)
+        if any(out.iterdir()) and not _is_previous_export(out, first):
+            raise InputError(f"the folder is not empty and is not a previous export of this "
+                             f"generator (no generated {first}); choose a new or empty "
+                             f"folder", out)
 
 
 def write_c_controller(out_dir, controller: str, gains, params: PlantParams, *,
@@ -460,17 +562,147 @@ def write_c_controller(out_dir, controller: str, gains, params: PlantParams, *,
     other files is never written into. Returns the written paths, in :data:`FILES` order.
     """
     out = Path(out_dir)
-    if out.exists():
-        if not out.is_dir():
-            raise InputError("exists and is not a folder", out)
-        if any(out.iterdir()) and not _is_previous_export(out):
-            raise InputError("the folder is not empty and is not a previous c-controller "
-                             "export (no generated hydroarc_controller.h); choose a new or "
-                             "empty folder", out)
+    _check_folder(out, FILES[0])
     files = render_c_controller(controller, gains, params, Ts=Ts, sensor_params=sensor_params,
                                 provenance=provenance)
     paths = []
     for name in FILES:
+        write_atomic(out / name, files[name])
+        paths.append(out / name)
+    return paths
+
+
+# -- Structured Text -----------------------------------------------------------------------
+
+ST_FILES = ("hydroarc_controller.st",)
+
+
+def _st_measure(indent: str) -> str:
+    lines = [
+        "(* velocity estimator (hydroarc_jax.sensors.measure) *)",
+        "est_new[0] := raw[0];",
+        "est_new[1] := SENSOR_BD_ALPHA * est[1] + (LREAL#1.0 - SENSOR_BD_ALPHA) * "
+        "((raw[0] - est[0]) / TS);",
+        "est_new[2] := SENSOR_BD_ALPHA * est[2] + (LREAL#1.0 - SENSOR_BD_ALPHA) * est_new[1];",
+        "meas[0] := raw[0];",
+        "IF ABS(raw[1]) < SENSOR_V_CHANNEL_LIMIT THEN",
+        "    meas[1] := raw[1];",
+        "ELSE",
+        "    meas[1] := est_new[2];",
+        "END_IF;",
+        "meas[2] := raw[2];",
+        "meas[3] := raw[3];",
+    ]
+    return "\n".join(indent + ln for ln in lines)
+
+
+def _st_state(field, index):
+    return field if index is None else f"{field}[{index}]"
+
+
+def _st_comment(text: str) -> str:
+    return "".join(ch if 32 <= ord(ch) < 127 else "?" for ch in str(text)).replace(
+        "(*", "( *").replace("*)", "* )")
+
+
+def _st_value(v: float) -> str:
+    """An LREAL literal; an infinite limit as the largest LREAL (the checks compare with
+    finite readings only, so the two are the same here)."""
+    if math.isinf(v):
+        return ("" if v > 0 else "-") + "LREAL#1.7976931348623157E+308"
+    return st_literal(v)
+
+
+def render_st_controller(controller: str, gains, params: PlantParams, *, Ts: float = 1e-3,
+                         sensor_params: SensorParams = SensorParams(),
+                         provenance: dict | None = None, _ablate: tuple = ()) -> dict:
+    """The Structured Text export, ``{"hydroarc_controller.st": text}``: one IEC 61131-3
+    FUNCTION_BLOCK ``FB_Hydroarc_<CONTROLLER>`` generated from the same description as the
+    C (:func:`render_c_controller`): the same jaxpr translated statement by statement
+    (:data:`jaxpr_to_c.ST`), the same constants (:func:`_constants`, the export's names),
+    the same estimator, reference filter, checks and status bits. Arguments and errors as
+    :func:`render_c_controller`; ``UnsupportedPrimitive`` also for an operation IEC 61131-3
+    has no standard function for."""
+    gains, Ts = _check_inputs(controller, gains, params, Ts, sensor_params)
+    ctrl = _controller(controller, gains, params, Ts, _ablate)
+    law = _law(ctrl, ST, _st_state, y_name="meas", ref_name="refrow")
+    layout = law.layout
+    cls = type(ctrl).__name__
+    src = type(ctrl).__module__.rsplit(".", 1)[-1] + ".py"
+
+    def st_target(field, index):
+        return f"rfilt[{index}]" if field == "ref" else _st_state(field, index)
+
+    init_stores = _store_lines(law.init, [st_target(f, i) for f, i in law.init_targets],
+                               law.init_exprs, indent="        ", assign="{t} := {e};",
+                               temp="{o} := {e};")
+    init_stores = [re.sub(r"\bo(\d+)\b", r"io\1", ln) for ln in init_stores]
+    step_stores = _store_lines(law.step, [_st_state(f, i) for f, i in law.step_targets],
+                               law.step_exprs, indent="        ", assign="{t} := {e};",
+                               temp="{o} := {e};")
+    step_stores = [re.sub(r"\bo(\d+)\b", r"so\1", ln) for ln in step_stores]
+    o_temps = sorted({m for ln in init_stores + step_stores
+                      for m in re.findall(r"\b[is]o\d+\b", ln)})
+    temps = (law.init.declarations() + law.step.declarations()
+             + [f"    {o} : LREAL;" for o in o_temps])
+    state_vars = []
+    for f, sh in layout:
+        typ = "LREAL" if sh == () else f"ARRAY[0..{sh[0] - 1}] OF LREAL"
+        state_vars.append(f"    {f} : {typ};  (* "
+                          f"{_st_comment(_FIELD_NOTES.get(f, f'{cls} state field {f!r}'))} *)")
+    consts = _constants(controller, gains, params, Ts, sensor_params)
+    const_lines = [f"    {name} : LREAL := {_st_value(v)};  (* {_st_comment(comment)}: "
+                   f"{v!r} *)" for name, v, comment in consts]
+    status_lines = [f"    STATUS_{name} : WORD := WORD#16#{1 << bit:04X};  (* bit {bit}: "
+                    f"{_st_comment(text)} *)" for name, bit, text in STATUS_BITS]
+    items = _provenance_items(controller, Ts, provenance)
+    if _ablate:
+        items.append(("ablated_for_testing", ",".join(_ablate)))
+    prov = "   Provenance:\n" + "\n".join(f"     {_st_comment(k)}: {_st_comment(v)}"
+                                         for k, v in items)
+    note = DERIVATIVES_NOTE.format(src=src).replace(
+        "writes one C statement per scalar primitive", "writes one statement per scalar "
+        "primitive (the same statements as the C export's)").replace(
+        "every constant an exact hexadecimal literal", "every constant the shortest decimal "
+        "that reads back to the same LREAL")
+    # the estimator appears twice (start and step), at two indentations
+    template = _template("hydroarc_controller.st.in").replace(
+        "@@MEASURE@@", _st_measure("        "), 1).replace("@@MEASURE@@", _st_measure("    "))
+    text = _fill(template, {
+        "MARKER": MARKER, "CONTROLLER": controller, "TS": repr(Ts),
+        "PROVENANCE_COMMENT": prov,
+        "DERIVATIVES_NOTE": "\n   ".join(_wrap(_st_comment(note), 86)),
+        "FB_NAME": f"FB_Hydroarc_{controller.upper()}",
+        "STATE_VARS": "\n".join(state_vars),
+        "TEMP_VARS": "\n".join(temps),
+        "CONSTANTS": "\n".join(const_lines),
+        "STATUS": "\n".join(status_lines),
+        "INIT_SOURCE": f"{cls}.init then {cls}.reference_init (hydroarc_jax/controllers/{src})",
+        "STEP_SOURCE": f"{cls}.step (hydroarc_jax/controllers/{src})",
+        "LAW_INIT": "\n".join(law.init.lines("        ") + init_stores),
+        "LAW_STEP": "\n".join(law.step.lines("    ")),
+        "U_EXPR": law.step_u,
+        "STORES": "\n".join(step_stores),
+    })
+    names = re.findall(r"^\s+(\w+) :(?!=)", text, re.M)
+    low = [n.lower() for n in names]
+    dup = sorted({n for n in low if low.count(n) > 1})
+    if dup:  # IEC 61131-3 identifiers are case-insensitive
+        raise NotImplementedError(f"Structured Text names collide: {dup}")
+    return {"hydroarc_controller.st": text}
+
+
+def write_st_controller(out_dir, controller: str, gains, params: PlantParams, *,
+                        Ts: float = 1e-3, sensor_params: SensorParams = SensorParams(),
+                        provenance: dict | None = None) -> list:
+    """Render (:func:`render_st_controller`) and write the ST export into ``out_dir``
+    (missing, empty, or a previous export of this generator); returns the written paths."""
+    out = Path(out_dir)
+    _check_folder(out, ST_FILES[0])
+    files = render_st_controller(controller, gains, params, Ts=Ts, sensor_params=sensor_params,
+                                 provenance=provenance)
+    paths = []
+    for name in ST_FILES:
         write_atomic(out / name, files[name])
         paths.append(out / name)
     return paths

@@ -21,7 +21,14 @@ that depend on the controller's inputs need a C translation. Anything else (loop
 :class:`UnsupportedPrimitive` at export time, naming the primitive and the source line, so a
 user geometry that cannot be exported fails loudly instead of producing wrong C.
 
-The emitted text uses three macros the including C file defines: ``HR_C(lit)`` for a
+**Two back ends, one translation.** The interpreter below walks the jaxpr once per
+output language; what differs is only how an operation is spelled (:class:`Dialect`):
+:data:`C` writes C99 (the exported ``hydroarc_controller.c``), :data:`ST` writes IEC
+61131-3 Structured Text (LREAL, the standard functions SQRT, EXP, LN, ABS, SEL), so
+the C and the PLC function block execute the same statements in the same order with the
+same constants (ST literals as the shortest decimal that reads back to the same float64).
+
+The emitted C uses three macros the including C file defines: ``HR_C(lit)`` for a
 floating literal of the working type, ``HR_REAL`` for that type, and ``HR_<FN>`` for the
 math functions (``HR_SQRT``, ``HR_EXP``, ...), so the same statements compile in double and
 in single precision.
@@ -77,8 +84,6 @@ class _Stmt:
     deps: tuple = ()
 
 
-_NAME_RE = re.compile(r"\bt\d+\b")
-_ONE = real_literal(1.0)
 
 _UNARY = {
     "neg": "-({0})",
@@ -131,6 +136,74 @@ _CALLS = {"jit", "pjit", "closed_call", "core_call", "remat", "checkpoint", "cus
           "custom_vjp_call", "custom_vjp_call_jaxpr", "custom_lin"}
 
 
+def st_literal(x: float) -> str:
+    """An IEC 61131-3 LREAL literal that reads back to the float64 ``x`` exactly: Python's
+    shortest round-trip decimal, spelled with a digit on both sides of the point and an
+    upper-case exponent (``1e-05`` -> ``LREAL#1.0E-05``)."""
+    x = float(x)
+    if not math.isfinite(x):
+        raise UnsupportedPrimitive(f"Structured Text has no literal for {x!r}")
+    r = repr(abs(x))
+    mant, _, exp = r.partition("e")
+    if "." not in mant:
+        mant += ".0"
+    text = mant + (f"E{exp}" if exp else "")
+    return f"LREAL#-{text}" if math.copysign(1.0, x) < 0 else f"LREAL#{text}"
+
+
+@dataclass(frozen=True)
+class Dialect:
+    """How one output language spells the operations of a translated jaxpr."""
+
+    name: str
+    literal: object  # float -> text
+    true: str
+    false: str
+    unary: dict
+    binary: dict
+    select: str  # {p} predicate, {t} value when true, {f} value when false
+    bool_to_real: str
+    real_to_bool: str
+    max2: str
+    min2: str
+    unsupported: frozenset = frozenset()
+
+    def one(self) -> str:
+        return self.literal(1.0)
+
+
+C = Dialect("C", real_literal, "1", "0", _UNARY, _BINARY, "({p}) ? {t} : {f}",
+            "({0}) ? HR_C(0x1.0p+0) : HR_C(0x0.0p+0)", "({0}) != 0",
+            "hr_max({0}, {1})", "hr_min({0}, {1})")
+
+_ST_UNARY = {
+    "neg": "-({0})", "sqrt": "SQRT({0})", "rsqrt": "LREAL#1.0 / SQRT({0})", "exp": "EXP({0})",
+    "log": "LN({0})", "sin": "SIN({0})", "cos": "COS({0})", "tan": "TAN({0})",
+    "asin": "ASIN({0})", "acos": "ACOS({0})", "atan": "ATAN({0})", "abs": "ABS({0})",
+    "square": "({0}) * ({0})", "not": "NOT ({0})",
+    # sign with XLA's semantics (0 and -0 map to themselves, NaN to NaN)
+    "sign": "SEL({0} > LREAL#0.0, SEL({0} < LREAL#0.0, {0}, LREAL#-1.0), LREAL#1.0)",
+}
+_ST_BINARY = {
+    "add": "{0} + {1}", "add_any": "{0} + {1}", "sub": "{0} - {1}", "mul": "{0} * {1}",
+    "div": "{0} / {1}",
+    # max/min with XLA's semantics, as the C's hr_max/hr_min: a NaN operand gives NaN (the
+    # standard MAX/MIN leave NaN undefined, and a comparison-based one drops it: a NaN
+    # command would leave the clip at a rail instead of being caught as non-finite)
+    "max": "SEL(({0} <> {0}) OR ({0} > {1}), {1}, {0})",
+    "min": "SEL(({0} <> {0}) OR ({0} < {1}), {1}, {0})",
+    "pow": "EXPT({0}, {1})", "eq": "{0} = {1}", "ne": "{0} <> {1}", "lt": "{0} < {1}",
+    "le": "{0} <= {1}", "gt": "{0} > {1}", "ge": "{0} >= {1}", "and": "({0}) AND ({1})",
+    "or": "({0}) OR ({1})",
+}
+#: IEC 61131-3 has no standard function for these (log1p, expm1, cbrt, atan2, the hyperbolic
+#: functions, rounding, nextafter); a law that needs one is refused rather than approximated.
+ST = Dialect("Structured Text", st_literal, "TRUE", "FALSE", _ST_UNARY, _ST_BINARY,
+             "SEL({p}, {f}, {t})", "SEL({0}, LREAL#0.0, LREAL#1.0)", "({0}) <> LREAL#0.0",
+             _ST_BINARY["max"], _ST_BINARY["min"],
+             frozenset(set(_UNARY) - set(_ST_UNARY) | set(_BINARY) - set(_ST_BINARY)))
+
+
 def _kind_of(aval, prim="?") -> str:
     dt = np.dtype(aval.dtype)
     if dt == np.bool_:
@@ -156,43 +229,67 @@ def _where(eqn) -> str:
 
 @dataclass
 class CFunctionBody:
-    """Straight-line C statements computing a traced function."""
+    """Straight-line statements computing a traced function (C or Structured Text)."""
 
     stmts: list = field(default_factory=list)
     outputs: list = field(default_factory=list)  # per output: object array of expressions
-    primitives: set = field(default_factory=set)  # translated into C
+    primitives: set = field(default_factory=set)  # translated
     folded: set = field(default_factory=set)  # evaluated at export time (constant inputs)
+    dialect: Dialect = C
+    prefix: str = "t"
 
-    def lines(self, indent: str = "    ") -> list:
-        """The live statements (dead code removed), one C line each."""
+    def names_in(self, expr: str) -> list:
+        return re.findall(rf"\b{self.prefix}\d+\b", expr)
+
+    def live(self) -> list:
+        """The statements an output depends on, in order (dead code removed)."""
         live = set()
         for out in self.outputs:
             for e in out.ravel():
-                live.update(_NAME_RE.findall(e))
+                live.update(self.names_in(e))
         keep = []
         for st in reversed(self.stmts):
             if st.name in live:
                 keep.append(st)
                 live.update(st.deps)
+        return keep[::-1]
+
+    def lines(self, indent: str = "    ") -> list:
+        """The live statements, one line each: C declarations with initialisers, or ST
+        assignments (their variables are in :meth:`declarations`)."""
         lines = []
-        for st in reversed(keep):
-            ctype = "HR_REAL" if st.kind == "real" else "int"
-            c = f"  /* {st.comment} */" if st.comment else ""
-            lines.append(f"{indent}const {ctype} {st.name} = {st.expr};{c}")
+        for st in self.live():
+            if self.dialect is ST:
+                c = f"  (* {st.comment} *)" if st.comment else ""
+                lines.append(f"{indent}{st.name} := {st.expr};{c}")
+            else:
+                ctype = "HR_REAL" if st.kind == "real" else "int"
+                c = f"  /* {st.comment} */" if st.comment else ""
+                lines.append(f"{indent}const {ctype} {st.name} = {st.expr};{c}")
         return lines
+
+    def declarations(self, indent: str = "    ") -> list:
+        """ST: the VAR_TEMP declarations of the live statements' variables."""
+        return [f"{indent}{st.name} : {'LREAL' if st.kind == 'real' else 'BOOL'};"
+                for st in self.live()]
+
+    def is_name(self, expr: str) -> bool:
+        return bool(re.fullmatch(rf"{self.prefix}\d+", expr))
 
 
 class _Translator:
-    def __init__(self):
-        self.body = CFunctionBody()
+    def __init__(self, dialect: Dialect = C, prefix: str = "t"):
+        self.d = dialect
+        self.body = CFunctionBody(dialect=dialect, prefix=prefix)
         self.n = 0
         self.call_site = ""
 
     # -- statements -------------------------------------------------------------------
     def emit(self, kind: str, expr: str, comment: str) -> str:
-        name = f"t{self.n}"
+        name = f"{self.body.prefix}{self.n}"
         self.n += 1
-        self.body.stmts.append(_Stmt(name, kind, expr, comment, tuple(_NAME_RE.findall(expr))))
+        self.body.stmts.append(_Stmt(name, kind, expr, comment,
+                                     tuple(self.body.names_in(expr))))
         return name
 
     # -- values -----------------------------------------------------------------------
@@ -202,7 +299,8 @@ class _Translator:
         out = np.empty(arr.shape, dtype=object)
         for idx in np.ndindex(arr.shape):
             v = arr[idx]
-            out[idx] = ("1" if bool(v) else "0") if kind == "bool" else real_literal(v)
+            out[idx] = (self.d.true if bool(v) else self.d.false) if kind == "bool" \
+                else self.d.literal(v)
         return _Val(out, kind)
 
     def read(self, env, atom):
@@ -273,20 +371,23 @@ class _Translator:
             finally:
                 self.call_site = outer
 
+        if prim in self.d.unsupported:
+            raise UnsupportedPrimitive(f"the primitive {prim!r} ({where or 'unknown line'}) "
+                                       f"has no {self.d.name} translation")
         if prim in _UNARY or prim in _BINARY:
             kind = "bool" if prim in _BOOL_RESULT else _kind_of(out_avals[0], prim)
             if prim in ("and", "or", "not") and any(i.kind != "bool" for i in ins):
                 raise UnsupportedPrimitive(f"bitwise {prim} on non-boolean values ({where})")
-            tmpl = _UNARY.get(prim) or _BINARY[prim]
+            tmpl = self.d.unary.get(prim) or self.d.binary[prim]
             arrs = np.broadcast_arrays(*[i.elems for i in ins])
             out = np.empty(arrs[0].shape, dtype=object)
             for idx in np.ndindex(out.shape):
                 args = [a[idx] for a in arrs]
                 # x * 1 and x / 1 are x exactly in IEEE arithmetic (any precision): the
                 # unit tangents of the jvps leave many; dropping them only shortens the C.
-                if prim == "mul" and args[0] == _ONE:
+                if prim == "mul" and args[0] == self.d.one():
                     out[idx] = args[1]
-                elif prim in ("mul", "div") and args[1] == _ONE:
+                elif prim in ("mul", "div") and args[1] == self.d.one():
                     out[idx] = args[0]
                 else:
                     out[idx] = self.emit(kind, tmpl.format(*args), where)
@@ -305,7 +406,8 @@ class _Translator:
                     if len(cases) != 2:
                         raise UnsupportedPrimitive(f"select_n with a boolean and "
                                                    f"{len(cases)} cases ({where})")
-                    expr = f"({arrs[0][idx]}) ? {arrs[2][idx]} : {arrs[1][idx]}"
+                    expr = self.d.select.format(p=arrs[0][idx], t=arrs[2][idx],
+                                                f=arrs[1][idx])
                 else:
                     raise UnsupportedPrimitive(f"select_n on an integer index ({where})")
                 out[idx] = self.emit(kind, expr, where)
@@ -313,9 +415,9 @@ class _Translator:
         if prim == "clamp":
             lo, x, hi = np.broadcast_arrays(*[i.elems for i in ins])
             out = np.empty(x.shape, dtype=object)
-            for idx in np.ndindex(out.shape):
-                out[idx] = self.emit("real", f"hr_min(hr_max({x[idx]}, {lo[idx]}), {hi[idx]})",
-                                     where)
+            for idx in np.ndindex(out.shape):  # min(max(x, lo), hi), as lax.clamp
+                m = self.emit("real", self.d.max2.format(x[idx], lo[idx]), where)
+                out[idx] = self.emit("real", self.d.min2.format(m, hi[idx]), where)
             return [_Val(out, "real")]
         if prim == "convert_element_type":
             src, dst = ins[0], _kind_of(out_avals[0], prim)
@@ -323,9 +425,9 @@ class _Translator:
                 return [src]
             if src.kind == "bool" and dst == "real":
                 return [self._elementwise(src, lambda e: self.emit(
-                    "real", f"({e}) ? HR_C(0x1.0p+0) : HR_C(0x0.0p+0)", where), "real")]
-            return [self._elementwise(src, lambda e: self.emit("bool", f"({e}) != 0", where),
-                                      "bool")]
+                    "real", self.d.bool_to_real.format(e), where), "real")]
+            return [self._elementwise(src, lambda e: self.emit(
+                "bool", self.d.real_to_bool.format(e), where), "bool")]
         if prim in ("copy", "copy_p", "optimization_barrier"):
             return list(ins)
 
@@ -363,8 +465,8 @@ class _Translator:
 
         # -- small reductions and contractions, summed left to right -------------------
         if prim in ("reduce_sum", "reduce_max", "reduce_min"):
-            op = {"reduce_sum": "{0} + {1}", "reduce_max": "hr_max({0}, {1})",
-                  "reduce_min": "hr_min({0}, {1})"}[prim]
+            op = {"reduce_sum": "{0} + {1}", "reduce_max": self.d.max2,
+                  "reduce_min": self.d.min2}[prim]
             x = ins[0].elems
             axes = tuple(p["axes"])
             keep = [d for d in range(x.ndim) if d not in axes]
@@ -455,7 +557,7 @@ class _Translator:
     def _ipow(self, x: str, y: int, where: str) -> str:
         """jax.lax.integer_pow as JAX lowers it: square-and-multiply, then 1/acc if y < 0."""
         if y == 0:
-            return "HR_C(0x1.0p+0)"
+            return self.d.one()
         recip, y = y < 0, abs(y)
         acc = None
         while y > 0:
@@ -465,19 +567,20 @@ class _Translator:
             if y > 0:
                 x = self.emit("real", f"{x} * {x}", where)
         if recip:
-            acc = self.emit("real", f"HR_C(0x1.0p+0) / {acc}", where)
+            acc = self.emit("real", f"{self.d.one()} / {acc}", where)
         return acc
 
 
-def translate(closed_jaxpr, inputs) -> CFunctionBody:
-    """C statements for ``closed_jaxpr`` applied to ``inputs``.
+def translate(closed_jaxpr, inputs, dialect: Dialect = C, prefix: str = "t") -> CFunctionBody:
+    """Statements (C, or Structured Text with ``dialect=ST``) for ``closed_jaxpr`` applied
+    to ``inputs``; the statements' variables are ``prefix`` + a number.
 
     ``inputs``: one entry per jaxpr input, a nested list (or string) of C expressions with
     the input's shape, e.g. ``["y[0]", "y[1]", "y[2]", "y[3]"]`` for a (4,) vector.
     Returns the body; ``body.outputs[i]`` is an object array of the C expressions of the
     i-th output (statement names or literals).
     """
-    tr = _Translator()
+    tr = _Translator(dialect, prefix)
     jaxpr = closed_jaxpr.jaxpr
     args = []
     for v, inp in zip(jaxpr.invars, inputs):
