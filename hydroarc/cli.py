@@ -42,6 +42,7 @@ COMMANDS = (
      "tune controller gains over a scenario batch (CMA-ES, Adam or both; constraints; Pareto front)"),
     ("sweep", "sweep_cmd", "evaluate a grid of gains over payloads and experiments (heatmaps)"),
     ("export", "export_cmd", "export gains for a real-time target (json, toml, C, csv)"),
+    ("verify", "verify_cmd", "check a C export against the JAX closed loop (compile, run, compare)"),
     ("pipeline", "pipeline_cmd", "the whole job: identify from logs, tune, validate, export, report"),
 )
 

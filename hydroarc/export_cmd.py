@@ -30,12 +30,20 @@ Gains that are not validated ("validated": true missing, e.g. the bundled paper 
 refused with exit code 2 unless --force. Without --out the export goes to stdout; with --out
 the file is written atomically (no half-written file, ever).
 Formats: json; toml (parses with tomllib); c-header (C99 macros, compiles with
-gcc -std=c99 -Wall -Werror); csv (section,name,index,value,unit,description)."""
+gcc -std=c99 -Wall -Werror); csv (section,name,index,value,unit,description); c-controller (a
+folder: the generated C99 controller, its Makefile and replay example); st (a folder: the same
+controller as an IEC 61131-3 Structured Text FUNCTION_BLOCK, LREAL throughout). The C header
+and the CSV carry a summary of the validation record (validated, its sha256, the gate's
+headline numbers); the record itself is written beside the file as NAME.validation.json, and
+into a c-controller or st folder as export_record.json (with the gains, plant and sensor
+settings 'hydroarc verify' rebuilds the JAX loop from). See docs/deploy.md."""
 
 EXAMPLE = """\
 examples:
   hydroarc export tuned/gains.json --format c-header --out firmware/hydroarc_gains.h
-  hydroarc export data/gains_arc_paper.json --format toml --force"""
+  hydroarc export data/gains_arc_paper.json --format toml --force
+  hydroarc export tuned/gains.json --format c-controller --out firmware/ctrl
+  hydroarc export tuned/gains.json --format st --out plc/axis1"""
 
 
 def register(sub):
@@ -43,11 +51,12 @@ def register(sub):
                        description=DESCRIPTION, epilog=EXAMPLE,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("gains", metavar="GAINS.json", help="gains file to export")
-    p.add_argument("--format", choices=ex.FORMATS + (C_CONTROLLER,), default=None,
+    p.add_argument("--format", choices=ex.FORMATS + (C_CONTROLLER, ST), default=None,
                    help="output format (default: from the --out suffix .json/.toml/.h/.csv); "
-                   "c-controller writes a folder: the C99 controller itself")
+                   "c-controller and st write a folder: the controller itself, in C99 or "
+                   "IEC 61131-3 Structured Text")
     p.add_argument("--out", metavar="FILE", help="output file, or folder for c-controller "
-                   "(default: stdout)")
+                   "and st (default: stdout)")
     p.add_argument("--params", metavar="FILE",
                    help="plant parameter JSON (overrides the one named in the gains file)")
     p.add_argument("--ts", type=float, default=None, metavar="SECONDS",
@@ -60,19 +69,28 @@ def register(sub):
 
 
 C_CONTROLLER = "c-controller"
+ST = "st"
+FOLDER_FORMATS = (C_CONTROLLER, ST)
 
 
 def _export_c_controller(args) -> int:
-    """``--format c-controller``: the generated C99 controller into the folder --out."""
-    from hydroarc_jax.c_controller import write_c_controller
+    """``--format c-controller`` / ``st``: the generated controller (C99, or IEC 61131-3
+    Structured Text) into the folder --out, with its export_record.json."""
+    from hydroarc_jax.c_controller import write_c_controller, write_st_controller
 
     if args.out is None:
-        raise InputError("c-controller writes a folder: give --out DIR", field="--out")
+        raise InputError(f"{args.format} writes a folder: give --out DIR", field="--out")
     inp = ex.load_for_export(args.gains, args.params, args.ts, args.force)
-    provenance = {**inp.source, "validated": inp.validated,
-                  "forced": bool(inp.force and not inp.validated)}
-    paths = write_c_controller(args.out, inp.controller, inp.gains, inp.params, Ts=inp.Ts,
-                               provenance=provenance)
+    forced = bool(inp.force and not inp.validated)
+    summary = ex.validation_summary(inp.validation) if inp.validation is not None else {}
+    provenance = {**inp.source, "validated": inp.validated, "forced": forced,
+                  **{f"validation_{k}": v for k, v in summary.items()}}
+    record = {"validated": inp.validated, "forced": forced, "source": inp.source,
+              "validation_summary": summary, "tuning_provenance": inp.provenance,
+              "validation": inp.validation}
+    write = write_c_controller if args.format == C_CONTROLLER else write_st_controller
+    paths = write(args.out, inp.controller, inp.gains, inp.params, Ts=inp.Ts,
+                  provenance=provenance, record=record)
     print(f"wrote {', '.join(str(p) for p in paths)} ({inp.controller}, Ts = {inp.Ts:g} s)",
           file=sys.stderr)
     return 0
@@ -95,7 +113,7 @@ def _preflight(args) -> None:
     if isinstance(ref, str) and ref and "\x00" not in ref:
         inputs += [Path(ref), Path(args.gains).parent / ref]
     if args.out is not None:
-        if args.format == C_CONTROLLER:
+        if args.format in FOLDER_FORMATS:
             outputs.claim("hydroarc export", args.out, inputs=inputs, lock=False, manifest=False)
         else:
             outputs.check_file(args.out, inputs=inputs)
@@ -104,7 +122,7 @@ def _preflight(args) -> None:
 def cmd_export(args) -> int:
     fmt = args.format
     _preflight(args)
-    if fmt == C_CONTROLLER:
+    if fmt in FOLDER_FORMATS:
         return _export_c_controller(args)
     if fmt is None:
         fmt = ex.SUFFIXES.get(Path(args.out).suffix.lower()) if args.out else None

@@ -578,6 +578,43 @@ def _flatten(prefix, v, out):
     return out
 
 
+#: The gate's headline numbers a summary shows, where the validation record has them.
+_HEADLINE = ("validated", "loss_tuned", "loss_initial", "reasons")
+
+
+def validation_summary(validation) -> dict:
+    """What the C header and the CSV carry of the validation record (the record itself goes
+    to its own file, :func:`validation_record_path`): its sha256 (of the canonical JSON),
+    the fingerprint where the record has one, the gate's headline numbers (losses, the
+    acceptance verdict and how many criteria failed) and any other top-level number."""
+    out = {"record_sha256": jsonfiles.sha256_json(jsonfiles.to_jsonable(
+        validation, nonfinite_as_null=True))}
+    if not isinstance(validation, dict):
+        return out
+    for k in ("fingerprint",):
+        if isinstance(validation.get(k), str):
+            out[k] = validation[k]
+    for k, v in validation.items():
+        if k in _HEADLINE or (isinstance(v, (int, float)) and not isinstance(v, bool)):
+            if isinstance(v, (int, float, str, bool)) or (k == "reasons" and isinstance(v, list)):
+                out[k] = "; ".join(map(str, v)) if isinstance(v, list) else v
+    acc = validation.get("acceptance")
+    if isinstance(acc, dict):
+        if isinstance(acc.get("passed"), bool):
+            out["acceptance_passed"] = acc["passed"]
+        if isinstance(acc.get("summary"), str):
+            out["acceptance_summary"] = acc["summary"]
+        if isinstance(acc.get("failed"), list):
+            out["acceptance_failed"] = len(acc["failed"])
+    return out
+
+
+def validation_record_path(out) -> Path:
+    """Where a file export's validation record goes: beside it, ``NAME.validation.json``."""
+    out = Path(out)
+    return out.with_name(out.stem + ".validation.json")
+
+
 def to_c_header(entries) -> str:
     """A C99 header of macros (scalars, string literals and brace initialisers), e.g.
     ``static const double gamma[HYDROARC_GAMMA_LEN] = HYDROARC_GAMMA;``."""
@@ -592,8 +629,8 @@ def to_c_header(entries) -> str:
     for key, v in _flatten("", next(e.value for e in entries if e.section == "provenance"), []):
         lines.append(f" * provenance {_c_comment(key)}: {_c_comment(v)}")
     val = [e.value for e in entries if e.section == "validation"]
-    if val:
-        for key, v in _flatten("", val[0], []):
+    if val:  # the summary; the record itself is a file of its own (validation_record_path)
+        for key, v in validation_summary(val[0]).items():
             lines.append(f" * validation {_c_comment(key)}: {_c_comment(v)}")
     lines += [" */", "#ifndef HYDROARC_EXPORT_H", "#define HYDROARC_EXPORT_H", ""]
     section = None
@@ -643,7 +680,8 @@ def to_csv(entries) -> str:
 
     for e in entries:
         if e.section in ("provenance", "validation"):
-            for key, v in _flatten("", e.value, []):
+            value = validation_summary(e.value) if e.section == "validation" else e.value
+            for key, v in _flatten("", value, []):
                 if isinstance(v, (list, tuple)):
                     v = json.dumps(jsonfiles.to_jsonable(v))
                 w.writerow([e.section, key, "", cell(v), "", ""])
@@ -682,10 +720,17 @@ def export_gains(gains_path, fmt: str, out=None, params_path=None, Ts: float | N
     if fmt not in FORMATS:
         raise InputError(f"unknown format {fmt!r}; valid: {', '.join(FORMATS)}",
                          field="--format")
-    text = render(build_export(gains_path, params_path, Ts, force), fmt)
+    entries = build_export(gains_path, params_path, Ts, force)
+    text = render(entries, fmt)
     if out is not None:
         out = Path(out)
         if out.is_dir():
             raise InputError("is a folder; give a file name", path=out)
+        val = [e.value for e in entries if e.section == "validation"]
+        if val:  # the full record, beside the export (the header and CSV hold a summary)
+            jsonfiles.write_atomic(validation_record_path(out), jsonfiles.dumps(
+                {"format": "hydroarc.validation-record", "version": 1,
+                 "export": out.name, "summary": validation_summary(val[0]),
+                 "validation": val[0]}))
         jsonfiles.write_atomic(out, text)
     return text

@@ -419,19 +419,23 @@ def test_example_main_replays_a_log_through_the_makefile(build, recordings, tmp_
     rec = recordings["arc1"]
     _, _, xrefs, _, lengths = recordings["inputs"]
     c, n = 2, lengths[2]  # fast-p2p, full length
-    rows = np.column_stack([xrefs[c, :n], rec["raw"][c, :n], rec["u"][c, :n]])
+    # the replay format of hydroarc verify: t, x_des, raw x, v, p1, p2, u
+    rows = np.column_stack([np.arange(n) * TS, xrefs[c, :n], rec["raw"][c, :n],
+                            rec["u"][c, :n]])
 
     def write_log(path, rows):
-        path.write_text("# xLd x v p1 p2 u_expected\n" + "\n".join(
-            " ".join(float(v).hex() for v in row) for row in rows) + "\n")
+        path.write_text("# a comment\nt,x_des,x,v,p1,p2,u\n" + "\n".join(
+            ",".join(float(v).hex() for v in row) for row in rows) + "\n")
         return path
 
     # the whole run without tolerance: main.c gives what the library gives through ctypes
-    full = write_log(tmp_path / "full.log", rows[:, :5])
+    full = write_log(tmp_path / "full.log", rows[:, :6])
     r = subprocess.run([str(d / "replay"), str(full)], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
-    u = np.array([float(v) for v in r.stdout.split()])
-    np.testing.assert_array_equal(u, build["arc1"]["double"].replay(rows[:, 1:5], rows[:, 0])[0])
+    out = [ln.split() for ln in r.stdout.splitlines()]
+    u = np.array([float(a) for a, _ in out])
+    assert {st for _, st in out} == {"0x0000"}  # no fault: a status word of 0
+    np.testing.assert_array_equal(u, build["arc1"]["double"].replay(rows[:, 2:6], rows[:, 1])[0])
     # the first WINDOW samples (free running from hydroarc_init) against JAX, with a tolerance
     head = write_log(tmp_path / "head.log", rows[:WINDOW])
     r = subprocess.run([str(d / "replay"), str(head), "1e-9"], capture_output=True, text=True)

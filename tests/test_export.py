@@ -465,3 +465,44 @@ def test_c_controller_at_another_period_is_refused_unless_forced(tmp_path, capsy
                  "0.004", "--force"]) == 0
     c = (out / "hydroarc_controller.c").read_text()
     assert "validated: false" in c and "Ts_forced: true" in c
+
+
+def test_header_and_csv_carry_a_summary_and_the_record_is_a_file_beside(files, tmp_path):
+    """The validation record goes into NAME.validation.json beside the export; the C header
+    and the CSV hold its summary (sha256, headline numbers), not the record."""
+    gains_file, _ = files
+    record = json.loads(gains_file.read_text())["validation"]
+    h = tmp_path / "gains.h"
+    c = tmp_path / "gains.csv"
+    summary = ex.validation_summary(record)
+    assert summary["record_sha256"] == jsonfiles.sha256_json(record)
+    for out, fmt in ((h, "c-header"), (c, "csv")):
+        assert main(["export", str(gains_file), "--format", fmt, "--out", str(out)]) == 0
+        side = json.loads((tmp_path / "gains.validation.json").read_text())
+        assert side["validation"] == record and side["export"] == out.name
+    text = h.read_text()
+    assert f"validation record_sha256: {summary['record_sha256']}" in text
+    assert "held_out_mean_max_error_m" not in text and "payload_kg" not in text
+    rows = [r for r in csv.DictReader(_stdio.StringIO(c.read_text()))
+            if r["section"] == "validation"]
+    assert {r["name"] for r in rows} == set(summary)
+    # a validation record with the gate's numbers: the headline is in the summary
+    s = ex.validation_summary({"validated": True, "loss_tuned": 0.5, "loss_initial": 0.75,
+                               "tuned": {"x": 1}, "acceptance": {"passed": True, "failed": [],
+                                                                 "summary": "8/8 passed"}})
+    assert s["loss_tuned"] == 0.5 and s["acceptance_passed"] is True
+    assert s["acceptance_failed"] == 0 and "tuned" not in s
+
+
+def test_cli_st_writes_the_function_block_and_its_record(tmp_path, capsys):
+    paper = str(jsonfiles.data_path("gains_arc_paper.json"))
+    out = tmp_path / "plc"
+    assert main(["export", paper, "--format", "st", "--out", str(out)]) == 2
+    assert "validated" in capsys.readouterr().err and not out.exists()
+    assert main(["export", paper, "--format", "st", "--out", str(out), "--force"]) == 0
+    st_text = (out / "hydroarc_controller.st").read_text()
+    assert "FUNCTION_BLOCK FB_Hydroarc_ARC1" in st_text and "END_FUNCTION_BLOCK" in st_text
+    assert "validated: false" in st_text
+    rec = json.loads((out / "export_record.json").read_text())
+    assert rec["format"] == "hydroarc.controller-export" and rec["validated"] is False
+    assert rec["gains"]["kp"] == json.loads(Path(paper).read_text())["gains"]["kp"]

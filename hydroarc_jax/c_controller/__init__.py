@@ -1,4 +1,5 @@
-"""A deployable C99 controller (ARC1, ARC2, PID+FF) generated from the JAX controller.
+"""A deployable C99 controller and an IEC 61131-3 Structured Text function block (ARC1,
+ARC2, PID+FF, ARC1-V, ARC2-V) generated from the JAX controller.
 
 ::
 
@@ -11,8 +12,10 @@ already expanded into primitives by JAX), so the C and the JAX closed loop compu
 thing; see :mod:`hydroarc_jax.c_controller.generate`.
 """
 
-from .generate import CONTROLLERS, FILES, MARKER, render_c_controller, write_c_controller
+from .generate import (CONTROLLERS, FILES, MARKER, ST_FILES, STATUS_BITS, render_c_controller,
+                       render_st_controller, write_c_controller, write_st_controller)
 from .jaxpr_to_c import UnsupportedPrimitive
 
-__all__ = ["render_c_controller", "write_c_controller", "FILES", "MARKER", "CONTROLLERS",
+__all__ = ["render_c_controller", "write_c_controller", "render_st_controller",
+           "write_st_controller", "FILES", "ST_FILES", "STATUS_BITS", "MARKER", "CONTROLLERS",
            "UnsupportedPrimitive"]

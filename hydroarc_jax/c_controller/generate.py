@@ -551,15 +551,47 @@ def _check_folder(out: Path, first: str) -> None:
                              f"folder", out)
 
 
+RECORD_FILE = "export_record.json"
+RECORD_FORMAT = "hydroarc.controller-export"
+
+
+def export_record(controller: str, gains, params: PlantParams, Ts: float,
+                  sensor_params: SensorParams, record: dict) -> dict:
+    """The export's record (``export_record.json``): what it was generated from (controller,
+    gains, plant, sensor settings, Ts: enough for ``hydroarc verify`` to rebuild the JAX
+    loop) and ``record``'s items (validated, forced, fingerprint, provenance and the
+    validation gate's full record)."""
+    from ..gains_files import gains_document
+    from ..plant_files import params_document
+
+    gains, Ts = _check_inputs(controller, gains, params, Ts, sensor_params)
+    return {"format": RECORD_FORMAT, "version": 1, "controller": controller, "Ts": Ts,
+            **record,
+            "gains": gains_document(controller, gains)["gains"],
+            "params": params_document(params)["params"],
+            "sensor_params": {k: float(v) for k, v in sensor_params._asdict().items()}}
+
+
+def _write_record(out: Path, controller, gains, params, Ts, sensor_params, record):
+    from ..jsonfiles import dumps
+
+    path = out / RECORD_FILE
+    write_atomic(path, dumps(export_record(controller, gains, params, Ts, sensor_params,
+                                           record)))
+    return path
+
+
 def write_c_controller(out_dir, controller: str, gains, params: PlantParams, *,
                        Ts: float = 1e-3, sensor_params: SensorParams = SensorParams(),
-                       provenance: dict | None = None) -> list:
+                       provenance: dict | None = None, record: dict | None = None) -> list:
     """Render (see :func:`render_c_controller`) and write the five files into ``out_dir``.
 
     Each file is written atomically. ``out_dir`` may be missing, empty, or a previous
     export of this generator (its header carries the marker; other files there, such as
     build outputs, are left alone); anything else raises ``InputError`` so a folder of
-    other files is never written into. Returns the written paths, in :data:`FILES` order.
+    other files is never written into. With ``record`` (validated, fingerprint, provenance,
+    validation), ``export_record.json`` is written too (:func:`export_record`). Returns the
+    written paths, in :data:`FILES` order (then the record).
     """
     out = Path(out_dir)
     _check_folder(out, FILES[0])
@@ -569,6 +601,8 @@ def write_c_controller(out_dir, controller: str, gains, params: PlantParams, *,
     for name in FILES:
         write_atomic(out / name, files[name])
         paths.append(out / name)
+    if record is not None:
+        paths.append(_write_record(out, controller, gains, params, Ts, sensor_params, record))
     return paths
 
 
@@ -694,7 +728,7 @@ def render_st_controller(controller: str, gains, params: PlantParams, *, Ts: flo
 
 def write_st_controller(out_dir, controller: str, gains, params: PlantParams, *,
                         Ts: float = 1e-3, sensor_params: SensorParams = SensorParams(),
-                        provenance: dict | None = None) -> list:
+                        provenance: dict | None = None, record: dict | None = None) -> list:
     """Render (:func:`render_st_controller`) and write the ST export into ``out_dir``
     (missing, empty, or a previous export of this generator); returns the written paths."""
     out = Path(out_dir)
@@ -705,4 +739,6 @@ def write_st_controller(out_dir, controller: str, gains, params: PlantParams, *,
     for name in ST_FILES:
         write_atomic(out / name, files[name])
         paths.append(out / name)
+    if record is not None:
+        paths.append(_write_record(out, controller, gains, params, Ts, sensor_params, record))
     return paths
