@@ -585,15 +585,16 @@ _HEADLINE = ("validated", "loss_tuned", "loss_initial", "reasons")
 def validation_summary(validation) -> dict:
     """What the C header and the CSV carry of the validation record (the record itself goes
     to its own file, :func:`validation_record_path`): its sha256 (of the canonical JSON),
-    the fingerprint where the record has one, the gate's headline numbers (losses, the
+    the fingerprint where the record has one (the seal's sha256 over everything the gate
+    judged, :mod:`hydroarc_jax.seal`), the gate's headline numbers (losses, the
     acceptance verdict and how many criteria failed) and any other top-level number."""
     out = {"record_sha256": jsonfiles.sha256_json(jsonfiles.to_jsonable(
         validation, nonfinite_as_null=True))}
     if not isinstance(validation, dict):
         return out
-    for k in ("fingerprint",):
-        if isinstance(validation.get(k), str):
-            out[k] = validation[k]
+    seal_ = validation.get("seal")  # the gate's fingerprint of what it judged
+    if isinstance(seal_, dict) and isinstance(seal_.get("sha256"), str):
+        out["fingerprint"] = seal_["sha256"]
     for k, v in validation.items():
         if k in _HEADLINE or (isinstance(v, (int, float)) and not isinstance(v, bool)):
             if isinstance(v, (int, float, str, bool)) or (k == "reasons" and isinstance(v, list)):

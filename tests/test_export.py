@@ -489,8 +489,10 @@ def test_header_and_csv_carry_a_summary_and_the_record_is_a_file_beside(files, t
     # a validation record with the gate's numbers: the headline is in the summary
     s = ex.validation_summary({"validated": True, "loss_tuned": 0.5, "loss_initial": 0.75,
                                "tuned": {"x": 1}, "acceptance": {"passed": True, "failed": [],
-                                                                 "summary": "8/8 passed"}})
+                                                                 "summary": "8/8 passed"},
+                               "seal": {"sha256": "ab" * 32, "components": {}}})
     assert s["loss_tuned"] == 0.5 and s["acceptance_passed"] is True
+    assert s["fingerprint"] == "ab" * 32
     assert s["acceptance_failed"] == 0 and "tuned" not in s
 
 
