@@ -351,7 +351,9 @@ def test_refused_or_bad_export_leaves_the_old_file(tmp_path, capsys):
     save_sealed(good, "arc1", ArcGains())
     assert main(["export", str(good), "--out", str(out)]) == 0
     assert tomllib.loads(out.read_text())["validated"] is True
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.json", "gains.toml", "good.json"]
+    # the export and, beside it, the validation record of the sealed gains
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.json", "gains.toml",
+                                                          "gains.validation.json", "good.json"]
 
 
 def test_stdout_export(tmp_path, capsys):
