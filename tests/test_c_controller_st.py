@@ -327,3 +327,44 @@ def test_a_bad_first_sample_starts_the_controller_at_the_first_valid_one(st, kin
     u, status = t.step(rec["raw"][0], rec["xr"][0])
     assert status == BIT["FAULT_SEEN"]
     assert u == pytest.approx(rec["u"][0], abs=1e-9)  # started from this sample, as JAX
+
+
+# -- one constants schema ------------------------------------------------------------------
+
+def _macro_values(text):
+    out = {}
+    for name, lit in re.findall(r"^#define (HYDROARC_\w+?)\s+(\S+)$", text, re.M):
+        s = lit.strip("()")
+        neg, s = s.startswith("-"), s.lstrip("-")
+        try:
+            v = float.fromhex(s) if s.startswith("0x") else float(s)
+        except ValueError:
+            continue
+        out[name] = -v if neg else v
+    return out
+
+
+@pytest.mark.parametrize("name", ["arc1", "arc1v", "pid"])
+def test_the_c_header_export_and_the_controller_share_one_schema(name):
+    """The same name is the same quantity in the c-header export and the generated
+    controller's header: every shared macro has the same value, except the ZOH filter
+    matrices, which the controller takes from the jitted JAX function the rollout runs and
+    the JAX-free export from its numpy twin (within 1 ulp)."""
+    from hydroarc_jax import export as ex
+
+    gains = gains_files.load_gains(None, name)[1]
+    a = _macro_values(ex.render(ex.export_entries(name, gains, PARAMS, validated=True,
+                                                  Ts=TS), "c-header"))
+    b = _macro_values(render_c_controller(name, gains, PARAMS, Ts=TS, sensor_params=SP)[
+        "hydroarc_controller.h"])
+    shared = set(a) & set(b)
+    assert len(shared) >= (30 if name == "pid" else 80)
+    assert {"HYDROARC_KP", "HYDROARC_TS", "HYDROARC_PLANT_U_MAX", "HYDROARC_REF_AD_0_0"} <= shared
+    if name != "pid":
+        assert {"HYDROARC_PLANT_KQ1", "HYDROARC_GAMMA_1", "HYDROARC_SCALED_A1B"} <= shared
+    for k in shared:
+        if k.startswith(("HYDROARC_REF_AD_", "HYDROARC_REF_BD_")):
+            assert abs(a[k] - b[k]) <= abs(math.ulp(b[k])), k
+        else:
+            assert a[k] == b[k], k
+    assert not any("MODEL_" in k or "FILTER_" in k for k in b)  # the old second scheme
