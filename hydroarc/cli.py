@@ -44,6 +44,8 @@ COMMANDS = (
     ("export", "export_cmd", "export gains for a real-time target (json, toml, C, csv)"),
     ("verify", "verify_cmd", "check a C export against the JAX closed loop (compile, run, compare)"),
     ("pipeline", "pipeline_cmd", "the whole job: identify from logs, tune, validate, export, report"),
+    ("params", "params_cmd",
+     "write a documented plant-file template, or check a plant file for implausible numbers"),
 )
 
 #: Subcommand module names, in the order of the pipeline.

@@ -136,6 +136,31 @@ def parse_names(text: str, valid, flag: str) -> list:
     return names
 
 
+def parse_experiments(text: str, flag: str) -> list:
+    """Experiment names: bundled, ``FILE.json[:NAME]`` or ``FILE.csv`` (InputError: exit 2)."""
+    from hydroarc_jax.experiments import EXPERIMENT_NAMES, is_experiment
+
+    names = [v.strip() for v in str(text).split(",") if v.strip()]
+    bad = [n for n in names if not is_experiment(n)]
+    if not names or bad:
+        raise InputError(f"unknown experiment(s) {bad or [text]}; valid: "
+                         f"{', '.join(EXPERIMENT_NAMES)}, FILE.json:NAME (an experiments "
+                         "file) or FILE.csv (time s, position m)", field=flag)
+    return names
+
+
+def experiment_name(text: str) -> str:
+    """argparse type: one experiment name (see :func:`parse_experiments`)."""
+    try:
+        return parse_experiments(text, "--experiment")[0] if "," not in text else _one(text)
+    except InputError as e:
+        raise argparse.ArgumentTypeError(e.message) from None
+
+
+def _one(text):
+    raise InputError(f"one experiment, not a list: {text!r}", field="--experiment")
+
+
 def positive_float(text):
     """argparse type: a finite number > 0."""
     try:

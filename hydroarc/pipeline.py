@@ -414,7 +414,9 @@ def _synthetic_truth(logs) -> dict | None:
         cand = (item if item.is_dir() else item.parent) / "truth.json"
         if cand.is_file():
             try:
-                return plant_files.load_params(cand)._asdict()
+                truth = plant_files.load_params(cand)._asdict()
+                truth.pop("axis")
+                return truth
             except InputError:
                 return None
     return None

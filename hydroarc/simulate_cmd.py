@@ -30,8 +30,11 @@ def register(sub):
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     options.add_controller(p)
-    p.add_argument("--experiment", choices=EXPERIMENT_NAMES, default="slow-p2p",
-                   help="the paper's trajectories (spec section 4)")
+    p.add_argument("--experiment", default="slow-p2p", type=options.experiment_name,
+                   help=f"the paper's trajectories ({', '.join(EXPERIMENT_NAMES)}; spec section "
+                        "4), FILE.json:NAME (your experiments file: point-to-point moves with "
+                        "speed, acceleration and dwell, see docs/your_machine.md) or FILE.csv "
+                        "(time s, desired position m)")
     p.add_argument("--payload-kg", type=float, default=None,
                    help="payload at the arm's end, kg (rated 0..45 kg; default: the parameter "
                    "file's payload_kg, 0 for the bundled plant)")
@@ -60,6 +63,10 @@ def register(sub):
     c.add_argument("--arc1v-gains", help="gains JSON for arc1v/arc2v (default: the bundled, "
                    "tuned data/gains_arc1v.json)")
     c.add_argument("--pid-gains", help="gains JSON for pid (default: classical PID+FF)")
+    c.add_argument("--experiments", default=None,
+                   help="compare on these experiments instead of the paper's four cases: "
+                        "comma list of bundled names, FILE.json:NAME or FILE.csv, each at its "
+                        "paper payloads (a user's experiment: at 0 and 45 kg)")
     options.add_seed(c)
     options.add_duration(c, "simulate only the first SECONDS of each experiment (quick check)")
     options.add_out(c)
@@ -193,19 +200,27 @@ def cmd_compare(args) -> int:
     from hydroarc_jax.compare import comparison_markdown, run_comparison
     from hydroarc_jax.plots import save_figure, tracking_figure
 
-    bar = tqdm(total=len(PAPER_CASES) * len(controllers), desc="compare", unit="run")
+    cases = PAPER_CASES
+    if args.experiments is not None:
+        from hydroarc_jax.experiments import get_experiment
+
+        cases = tuple((e, float(pay))
+                      for e in options.parse_experiments(args.experiments, "--experiments")
+                      for pay in (get_experiment(e).paper_payloads_kg or (0.0, 45.0)))
+    bar = tqdm(total=len(cases) * len(controllers), desc="compare", unit="run")
 
     def progress(rec):
         bar.set_postfix_str(f"{rec['experiment']} {rec['payload_kg']:g} kg {rec['controller']}")
         bar.update()
 
     records, series = run_comparison(params, gains, seed=args.seed, duration=args.duration,
-                                     progress=progress, controllers=controllers)
+                                     progress=progress, controllers=controllers, cases=cases)
     bar.close()
     out = Path(args.out)
     for (exp, payload), runs in series.items():
         fig = tracking_figure(runs, f"{exp}, payload {payload:g} kg")
-        save_figure(fig, out / f"{exp}_{payload:g}kg.png")
+        stem = Path(exp.replace(":", "-")).name  # a user's FILE.json:NAME -> FILE.json-NAME
+        save_figure(fig, out / f"{stem}_{payload:g}kg.png")
     parts = []
     if {"arc1", "arc2"} & set(controllers):
         parts.append("ARC1/ARC2: " + (args.arc_gains or "the paper's ARC set (kp = k2s = k3s "

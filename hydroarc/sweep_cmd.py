@@ -71,7 +71,8 @@ def register(sub):
     options.add_params(p, "plant parameter JSON, e.g. from 'hydroarc identify' (default: bundled)")
     options.add_payloads(p, sw.DEFAULT_PAYLOADS_KG, "comma-separated payloads in kg")
     p.add_argument("--experiments", default=",".join(sw.DEFAULT_EXPERIMENTS),
-                   help=f"comma-separated, of {', '.join(EXPERIMENT_NAMES)} (default: %(default)s)")
+                   help=f"comma-separated, of {', '.join(EXPERIMENT_NAMES)}, FILE.json:NAME or "
+                        "FILE.csv (default: %(default)s)")
     options.add_seeds(p, 1, "noise seeds 0..N-1 per scenario, common to every point (default: 1)")
     p.add_argument("--chunk-size", type=int, default=32, metavar="N",
                    help="grid points per device per vmapped call; bounds memory (default: 32)")

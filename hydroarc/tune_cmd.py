@@ -189,7 +189,7 @@ def run(args) -> int:
     if missing:
         raise InputError(f"bounds for gain(s) {missing} that are not tuned (tuned: "
                          f"{', '.join(tuned)})", field="--bounds")
-    experiments = options.parse_names(args.experiments, EXPERIMENT_NAMES, "--experiments")
+    experiments = options.parse_experiments(args.experiments, "--experiments")
     payloads = options.parse_payloads(args.payloads_kg, args.allow_payload_outside,
                                       "--payloads-kg", "hydroarc tune")
     heldout = options.parse_payloads(args.heldout_payloads_kg, args.allow_payload_outside,
@@ -384,7 +384,8 @@ def register(sub) -> None:
                    "(default %(default)s: the benchmark's winner, see docs/tuning.md)")
     options.add_payloads(p, DEFAULT_TRAIN_PAYLOADS_KG, "tuning payloads, kg")
     p.add_argument("--experiments", default=",".join(DEFAULT_TRAIN_EXPERIMENTS),
-                   help=f"comma list of {', '.join(EXPERIMENT_NAMES)} (default %(default)s)")
+                   help=f"comma list of {', '.join(EXPERIMENT_NAMES)}, FILE.json:NAME (your "
+                        "experiments file) or FILE.csv (time s, position m) (default %(default)s)")
     options.add_seeds(p, 1, "noise seeds 0..N-1 (default %(default)s)")
     p.add_argument("--perturb", default="valve_hz=0.3", metavar="F=REL,...",
                    help="plant perturbations: nominal plus all-low/all-high corners of these "

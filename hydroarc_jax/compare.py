@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .experiments import EXPERIMENTS
+from .experiments import get_experiment
 from .params import SensorParams
 
 # The simulation (JAX) is imported by the functions that run it, so that the CLI's parser can
@@ -143,7 +143,8 @@ def comparison_markdown(records, gains_note: str = "", params=None) -> str:
         rows = [r for r in records if (r["experiment"], r["payload_kg"]) == (exp, payload)]
         by = {r["controller"]: r for r in rows}
         lines += [f"## {exp}, payload {payload:g} kg", "",
-                  f"Paper: {EXPERIMENTS[exp].paper_result}.", "",
+                  *([f"Paper: {get_experiment(exp).paper_result}.", ""]
+                    if get_experiment(exp).paper_result else []),
                   "| controller | max error (mm) | RMS error (mm) | final error (mm) | max abs u (V) "
                   "| saturated | p1 range (MPa) | p2 range (MPa) | diverged |",
                   "|---|---|---|---|---|---|---|---|---|"]

@@ -41,9 +41,11 @@ from typing import NamedTuple
 import numpy as np
 
 from . import __version__, gains_files, jsonfiles, params_verdict, plant_files, seal
+from .axis import SWING_ARM
 from .controllers.registry import CONTROLLER_NAMES, gain_specs, is_arc
 from .controllers.scaling import SC3, SC4, scaled_model
 from .errors import InputError
+from .params import PlantParams
 from .reference import discretize, filter_matrices
 
 EXPORT_FORMAT = "hydroarc.export"
@@ -396,6 +398,7 @@ def export_entries(controller: str, gains, params, *, Ts: float = DEFAULT_TS,
     if "k4" in gain_specs(controller):  # a valve-aware law: its observer's valve model
         out.append(E("plant", "valve_hz", float(params.valve_hz), "Hz",
                      "nominal valve bandwidth the spool observer assumes"))
+    out += _axis_entries(params, E)
     if is_arc(controller):
         for name, v, unit, desc in scaled_constants(params):
             out.append(E("derived", name, float(v), unit, desc + " (scaled model, spec 2)"))
@@ -409,6 +412,39 @@ def export_entries(controller: str, gains, params, *, Ts: float = DEFAULT_TS,
     if validation is not None:
         out.append(E("validation", "validation", validation, "",
                      "the validation gate's numbers, as recorded by the tuner"))
+    return out
+
+
+def _axis_entries(params: PlantParams, E) -> list:
+    """The axis's structure (geometry kind, payload lever arm, gravity, a lever table as
+    its spline coefficients), for any axis but the paper's arm (whose export is as before)."""
+    axis = params.axis
+    if axis == SWING_ARM:
+        return []
+    out = [E("plant", "geometry", axis.kind, "-",
+             "q(x): swing_arm = the triangle a, b, L0; linear = x (J0 is the moving mass, kg); "
+             "table = the spline below; callable = a user's function")]
+    out.append(E("plant", "payload_arm", float(axis.lever), "m",
+                 "payload lever arm r: J1 = payload_kg r^2 (linear: 1, J1 = payload mass)"))
+    if axis.kind == "table":
+        s = axis.spline()
+        note = ("lever table: q(x) = c0 + c1 u + c2 u^2 + c3 u^3 + sum_k d_k max(u - knot_k, "
+                "0)^3, u = (x - lever_x0) / lever_span (rad)")
+        out += [E("plant", "lever_x0", float(s.x0), "m", note),
+                E("plant", "lever_span", float(s.span), "m", "see lever_x0"),
+                E("plant", "lever_c", [float(v) for v in s.c], "rad", "see lever_x0"),
+                E("plant", "lever_knots", [float(v) for v in s.knots], "-", "see lever_x0"),
+                E("plant", "lever_d", [float(v) for v in s.d], "rad", "see lever_x0")]
+    g = axis.gravity
+    if g is not None:
+        out += [E("plant", "gravity_angle0", float(g.angle0), "rad",
+                  "arm elevation at q = 0 (linear: the incline); elevation = angle0 + sense q"),
+                E("plant", "gravity_arm_mass", float(g.arm_mass), "kg",
+                  "arm mass (its weight is compensated by the ARC's model)"),
+                E("plant", "gravity_arm_com", float(g.arm_com), "m", "arm centre of mass"),
+                E("plant", "gravity_g", float(g.g), "m/s^2", "gravitational acceleration"),
+                E("plant", "gravity_sense", float(g.sense), "-",
+                  "+1: extending the rod raises the arm")]
     return out
 
 

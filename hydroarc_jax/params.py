@@ -22,8 +22,8 @@ from typing import NamedTuple, Sequence
 #: A length-6 vector (a tuple in the defaults, a JAX array after ``as_arrays``).
 Vector = Sequence[float]
 
-#: Rotational inertia added per kg of payload at the arm's end (spec 1.1): 45 kg -> 144 kg m^2.
-J1_PER_KG = 3.2
+from .axis import J1_PER_KG, SWING_ARM, Axis  # noqa: F401  (J1_PER_KG re-exported)
+
 #: The arm's rated payload range, kg (spec 1.1: 0 .. 100 lb). Every command checks payloads
 #: against it (outside only with --allow-payload-outside).
 PAYLOAD_RANGE_KG = (0.0, 45.0)
@@ -37,7 +37,8 @@ class PlantParams(NamedTuple):
     b: float = 0.19688
     L0: float = 0.62844
     stroke: float = 0.279
-    # Inertia: arm J0, payload mass (J1 = 3.2 * payload_kg).
+    # Inertia: arm J0 (kg m^2; the moving mass in kg on a linear axis), payload mass
+    # (J1 = payload_kg r^2, r the axis's payload lever arm; the paper's r^2 = 3.2 m^2).
     J0: float = 78.69
     payload_kg: float = 0.0
     # Cylinder and chambers (spec 1.3).
@@ -70,10 +71,21 @@ class PlantParams(NamedTuple):
     # End stops: stiff spring-damper acting only past x=0 and x=stroke.
     stop_k: float = 1.0e8
     stop_c: float = 1.0e5
+    #: The axis's static structure (geometry kind, payload lever arm, gravity): a pytree
+    #: node without leaves, so it travels with the numbers but is never traced.
+    axis: Axis = SWING_ARM
 
     @property
     def J1(self):
-        return J1_PER_KG * self.payload_kg
+        return self.axis.j1_per_kg * self.payload_kg
+
+    def map_numeric(self, fn) -> "PlantParams":
+        """``fn`` applied to every numeric field (the axis is structure: kept as it is)."""
+        return self._replace(**{f: fn(getattr(self, f)) for f in NUMERIC_FIELDS})
+
+
+#: The scalar (numeric) fields of PlantParams: every field but ``axis``.
+NUMERIC_FIELDS = tuple(f for f in PlantParams._fields if f != "axis")
 
 
 #: Fields that must be strictly positive for the plant to make sense.
@@ -92,7 +104,7 @@ PERTURB_ALIASES = {"kq": ("kq1", "kq2")}
 
 def perturbable_fields() -> tuple:
     """Names a plant perturbation may name (``--perturb``): every field and the aliases."""
-    return tuple(PlantParams._fields) + tuple(PERTURB_ALIASES)
+    return NUMERIC_FIELDS + tuple(PERTURB_ALIASES)
 
 
 def design_model(params: PlantParams) -> PlantParams:

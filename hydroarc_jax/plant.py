@@ -9,13 +9,13 @@ fixed-step RK4 sub-steps.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Callable
+from typing import Callable, Optional
 
 import jax
 import jax.numpy as jnp
 
 from .friction import friction_force
-from .geometry import kinematics, swing_arm_angle
+from .geometry import gravity_force, has_gravity, kinematics
 from .params import PlantParams
 from .valve import spool_derivative, valve_flows
 
@@ -30,12 +30,13 @@ class PlantConfig:
     valve_order: 0 ideal valve (xv = u_V, the design model), 1 first-order lag (default
         truth), 2 second-order.
     n_substeps: RK4 sub-steps per control period.
-    geometry: ``q(x, params)``, differentiable; the default is the swing-arm triangle.
+    geometry: ``q(x, params)``, differentiable, overriding the kind the plant's
+        ``params.axis`` names; None (the default) uses the plant's own.
     """
 
     valve_order: int = 1
     n_substeps: int = 4
-    geometry: Callable = swing_arm_angle
+    geometry: Optional[Callable] = None
 
 
 def initial_state(params: PlantParams, x0=0.05, v0=0.0, p1_0=1.5e6, xv0=0.0):
@@ -65,7 +66,7 @@ def _rhs(c, u_V, params: PlantParams, config: PlantConfig):
     if config.valve_order == 0:
         xv = u_V
     spool = xv + params.valve_offset
-    _, dq, d2q = kinematics(x, params, config.geometry)
+    q, dq, d2q = kinematics(x, params, config.geometry)
     J = params.J0 + params.J1
     m_eff = J * dq * dq
 
@@ -73,6 +74,8 @@ def _rhs(c, u_V, params: PlantParams, config: PlantConfig):
         p1 * params.A1 - p2 * params.A2 - friction_force(v, params)
         - J * dq * d2q * v * v + params.f_dist + end_stop_force(x, v, params)
     )
+    if has_gravity(params):  # static: a plant without a gravity block has no such term
+        force = force + gravity_force(q, dq, params)
     acc = force / m_eff
 
     q1, q2 = valve_flows(spool, p1, p2, params)

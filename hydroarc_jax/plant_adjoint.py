@@ -16,8 +16,9 @@ right-hand side, so that a sub-step's backward pass is one compact set of formul
 Only the state and the command are done by hand; the cotangents of the truth plant's
 parameters keep coming from ``jax.vjp`` (``rollout._substeps_bwd``), which XLA drops when
 nothing differentiates the plant (the tuner). Every valve order (0, 1, 2) is supported;
-the linkage's q', q'', q''' are closed-form for the default :func:`~hydroarc_jax.geometry.
-swing_arm_angle` and nested ``jax.jvp`` of a user-supplied ``PlantConfig.geometry``.
+the linkage's q', q'', q''' are closed-form for the swing-arm kind and nested ``jax.jvp``
+of any other geometry (the plant's own kind or ``PlantConfig.geometry``); a gravity load
+adds its force and its x-derivative.
 ``tests/test_plant_adjoint.py`` checks everything against ``jax.vjp`` of the plant's code.
 """
 
@@ -26,16 +27,18 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from .geometry import swing_arm_angle
+from .geometry import (gravity_force, gravity_force_dx, has_gravity, kinematics,
+                       resolve_geometry, swing_arm_angle)
 from .params import PlantParams
 from .plant import P1, P2, PlantConfig
 
 _CLIP = 1e-9  # the cosine clip of geometry.swing_arm_angle
 
 
-def geometry_derivatives(x, params: PlantParams, geometry=swing_arm_angle):
+def geometry_derivatives(x, params: PlantParams, geometry=None):
     """(q', q'', q''') of the linkage at ``x``: closed form for the swing arm, else three
-    nested ``jax.jvp`` of ``geometry``."""
+    nested ``jax.jvp`` of ``geometry`` (None: the kind ``params.axis`` names)."""
+    geometry = resolve_geometry(geometry, params)
     if geometry is swing_arm_angle:
         a, b = params.a, params.b
         inv_ab = 1.0 / (a * b)
@@ -100,6 +103,12 @@ def rhs_partials(c, u, p: PlantParams, config: PlantConfig):
     force = p1 * p.A1 - p2 * p.A2 - Ff - cent * v * v + p.f_dist + stop
     acc = force * inv_m
     acc_x = (-J * (g2 * g2 + g1 * g3) * v * v - p.stop_k * active - 2.0 * cent * acc) * inv_m
+    if has_gravity(p):  # static, as in plant._rhs
+        q = kinematics(x, p, config.geometry)[0]
+        force = force + gravity_force(q, g1, p)
+        acc = force * inv_m
+        acc_x = (-J * (g2 * g2 + g1 * g3) * v * v - p.stop_k * active - 2.0 * cent * acc
+                 + gravity_force_dx(q, g1, g2, p)) * inv_m
     acc_v = (-Ff_v - 2.0 * cent * v - p.stop_c * active) * inv_m
 
     # orifice flows (valve.valve_flows): s(d) = d r^(-1/4), s'(d) = (d^2 / 2 + w^2) r^(-5/4)

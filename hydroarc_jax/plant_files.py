@@ -4,6 +4,8 @@ and the one place that turns "a path, None (bundled) or PlantParams" into parame
 A parameter file is JSON with SI values and named fields::
 
     {"format": "hydroarc.plant_params", "version": 1,
+     "geometry": {"kind": "linear"},             # optional: absent = the swing arm
+     "gravity": {"angle0_deg": 90.0},            # optional: absent = a horizontal plane
      "params": {"A1": 2.027e-3, ..., "payload_kg": 0.0},
      "std_errors": {"kq1": 1e-10, ...},          # optional (written by identification)
      "provenance": {...}}                        # optional
@@ -18,10 +20,13 @@ import dataclasses
 import math
 from pathlib import Path
 
+import numpy as np
+
 from . import input_limits as limits
+from .axis import AXIS_KINDS, G_STANDARD, SWING_ARM, Axis, Gravity
 from .errors import InputError, check_in_range, finite_number, shown
 from .jsonfiles import data_path, dumps, read_json, sha256_bytes, write_atomic
-from .params import NONNEGATIVE_FIELDS, POSITIVE_FIELDS, PlantParams
+from .params import NONNEGATIVE_FIELDS, NUMERIC_FIELDS, POSITIVE_FIELDS, PlantParams
 
 PARAMS_FORMAT = "hydroarc.plant_params"
 DEFAULT_PARAMS_FILE = "plant_params.json"
@@ -31,12 +36,149 @@ def _linkage_cosine(a: float, b: float, L: float) -> float:
     return (a * a + b * b - L * L) / (2.0 * a * b)
 
 
-def params_from_dict(values: dict, path="<dict>") -> PlantParams:
-    """Validate a {field: value} mapping into PlantParams (every field required)."""
-    known = PlantParams._fields
+#: Fields only the swing-arm kind uses: another kind may leave them out of its file.
+SWING_ARM_FIELDS = ("a", "b", "L0")
+#: Keys of a ``geometry`` block, per kind (besides ``kind`` and ``_doc``).
+GEOMETRY_KEYS = {"swing_arm": ("payload_arm",), "linear": (),
+                 "table": ("payload_arm", "x", "q", "q_deg")}
+GRAVITY_KEYS = ("angle0_deg", "arm_mass_kg", "arm_com_m", "g", "sense")
+
+
+def _block(doc: dict, name: str, path) -> dict | None:
+    block = doc.get(name)
+    if block is None:
+        return None
+    if not isinstance(block, dict):
+        raise InputError(f"expected an object, got {shown(block)}", path, name)
+    return {k: v for k, v in block.items() if not k.startswith("_")}  # "_doc": help text
+
+
+def _numbers(value, path, field) -> tuple:
+    if not isinstance(value, list) or not value:
+        raise InputError(f"expected a list of numbers, got {shown(value)}", path, field)
+    return tuple(finite_number(v, path, f"{field}[{i}]") for i, v in enumerate(value))
+
+
+def axis_from_doc(doc: dict, path="<dict>") -> Axis:
+    """The :class:`~hydroarc_jax.axis.Axis` a params document's ``geometry`` and
+    ``gravity`` blocks describe (both optional: the paper's horizontal swing arm)."""
+    geo = _block(doc, "geometry", path) or {}
+    kind = geo.pop("kind", "swing_arm")
+    if kind not in AXIS_KINDS or kind == "callable":
+        raise InputError(f"unknown geometry kind {kind!r}; a file may name "
+                         f"{', '.join(k for k in AXIS_KINDS if k != 'callable')} (a callable "
+                         "geometry is given from Python)", path, "geometry.kind")
+    unknown = sorted(set(geo) - set(GEOMETRY_KEYS[kind]))
+    if unknown:
+        raise InputError(f"unknown key(s) {unknown} for the {kind} kind; valid: "
+                         f"{', '.join(('kind',) + GEOMETRY_KEYS[kind])}", path,
+                         f"geometry.{unknown[0]}")
+    fields = {"kind": kind}
+    if "payload_arm" in geo:
+        r = finite_number(geo["payload_arm"], path, "geometry.payload_arm")
+        if not r > 0:
+            raise InputError(f"must be > 0, got {r!r}", path, "geometry.payload_arm")
+        fields["payload_arm"] = r
+    if kind == "table":
+        if "x" not in geo or ("q" in geo) == ("q_deg" in geo):
+            raise InputError("a table gives the rod positions 'x' (m) and the joint angles "
+                             "as exactly one of 'q' (rad) or 'q_deg' (deg)", path, "geometry")
+        x = _numbers(geo["x"], path, "geometry.x")
+        qkey = "q" if "q" in geo else "q_deg"
+        q = _numbers(geo[qkey], path, f"geometry.{qkey}")
+        if qkey == "q_deg":
+            q = tuple(math.radians(v) for v in q)
+        if len(x) != len(q) or len(x) < 3:
+            raise InputError(f"a table needs at least 3 points and as many angles as positions "
+                             f"(got {len(x)} and {len(q)})", path, f"geometry.{qkey}")
+        if any(b <= a for a, b in zip(x, x[1:])):
+            raise InputError("the rod positions must be strictly increasing", path, "geometry.x")
+        fields.update(table_x=x, table_q=q)
+    grav_doc = doc.get("gravity")
+    if grav_doc is not None and grav_doc != "horizontal":
+        grav = _block(doc, "gravity", path)
+        unknown = sorted(set(grav) - set(GRAVITY_KEYS))
+        if unknown:
+            raise InputError(f"unknown key(s) {unknown}; valid: {', '.join(GRAVITY_KEYS)} (or "
+                             "\"gravity\": \"horizontal\")", path, f"gravity.{unknown[0]}")
+        if "angle0_deg" not in grav:
+            raise InputError("missing: the arm's angle against the horizontal at q = 0 (deg; "
+                             "a linear axis: its incline, 90 = vertical)", path,
+                             "gravity.angle0_deg")
+        num = {k: finite_number(v, path, f"gravity.{k}") for k, v in grav.items()}
+        for k in ("arm_mass_kg", "arm_com_m", "g"):
+            if num.get(k, 0.0) < 0:
+                raise InputError(f"must be >= 0, got {num[k]!r}", path, f"gravity.{k}")
+        if num.get("sense", 1.0) not in (1.0, -1.0):
+            raise InputError("must be 1 (extending raises the arm) or -1 (lowers it)", path,
+                             "gravity.sense")
+        fields["gravity"] = Gravity(angle0=math.radians(num["angle0_deg"]),
+                                    arm_mass=num.get("arm_mass_kg", 0.0),
+                                    arm_com=num.get("arm_com_m", 0.0),
+                                    g=num.get("g", G_STANDARD), sense=num.get("sense", 1.0))
+    try:
+        return Axis(**fields)
+    except ValueError as e:
+        raise InputError(str(e), path, "geometry") from None
+
+
+def axis_document(axis: Axis) -> dict:
+    """The ``geometry`` and ``gravity`` blocks of ``axis`` (empty for the paper's arm, so a
+    default plant's file stays what it was)."""
+    if axis.kind == "callable":
+        raise InputError("a callable geometry lives in Python and cannot be written to a "
+                         "file; describe it as a table (geometry kind 'table')", field="geometry")
+    out = {}
+    geo = {"kind": axis.kind}
+    if axis.payload_arm is not None and axis.kind != "linear":
+        geo["payload_arm"] = float(axis.payload_arm)
+    if axis.kind == "table":
+        geo["x"] = [float(v) for v in axis.table_x]
+        geo["q"] = [float(v) for v in axis.table_q]
+    if geo != {"kind": "swing_arm"}:
+        out["geometry"] = geo
+    if axis.gravity is not None:
+        g = axis.gravity
+        out["gravity"] = {"angle0_deg": math.degrees(g.angle0), "arm_mass_kg": g.arm_mass,
+                          "arm_com_m": g.arm_com, "g": g.g, "sense": g.sense}
+    return out
+
+
+def _check_table(axis: Axis, stroke: float, path) -> None:
+    """The lever curve must cover the stroke and keep dq/dx away from zero over it (the
+    effective mass (J0 + J1) q'^2 divides the plant's and the controller's equations)."""
+    x0, x1 = axis.table_x[0], axis.table_x[-1]
+    if x0 > 0.0 or x1 < stroke:
+        raise InputError(f"the lever table covers x = {x0:g} .. {x1:g} m, not the whole stroke "
+                         f"0 .. {stroke:g} m (a spline outside its points is a guess)", path,
+                         "geometry.x")
+    s = axis.spline()
+    u = (np.linspace(0.0, stroke, 2001) - s.x0) / s.span
+    dq = s.c[1] + u * (2.0 * s.c[2] + 3.0 * s.c[3] * u)
+    for k, d in zip(s.knots, s.d):
+        dq = dq + 3.0 * d * np.maximum(u - k, 0.0) ** 2
+    dq = dq / s.span
+    if not (np.all(dq > 0) or np.all(dq < 0)):
+        raise InputError("the lever curve's slope dq/dx reaches 0 inside the stroke (the rod "
+                         "would see an infinite or zero mass there); check the table's "
+                         "angles", path, "geometry.q")
+
+
+def params_from_dict(values: dict, path="<dict>", axis: Axis | None = None) -> PlantParams:
+    """Validate a {field: value} mapping into PlantParams (every field required; a kind other
+    than the swing arm may leave out the triangle a, b, L0). ``axis``: the axis the values
+    belong to (else ``values["axis"]``, else the paper's swing arm)."""
+    values = dict(values)
+    axis = values.pop("axis", SWING_ARM) if axis is None else axis
+    values.pop("axis", None)
+    if not isinstance(axis, Axis):
+        raise InputError(f"expected an Axis, got {shown(axis)}", path, "axis")
+    known = NUMERIC_FIELDS
     unknown = sorted(set(values) - set(known))
     if unknown:
         raise InputError(f"unknown field(s) {unknown}; valid fields: {', '.join(known)}", path, unknown[0])
+    if axis.kind != "swing_arm":
+        values = {**{k: PlantParams._field_defaults[k] for k in SWING_ARM_FIELDS}, **values}
     out = {}
     for name in known:
         if name not in values:
@@ -54,17 +196,19 @@ def params_from_dict(values: dict, path="<dict>") -> PlantParams:
     if abs(out["valve_offset"]) > out["u_max"]:
         raise InputError(f"the null offset {out['valve_offset']!r} V exceeds the valve limit "
                          f"u_max = {out['u_max']!r} V", path, "valve_offset")
+    if axis.kind == "table":
+        _check_table(axis, out["stroke"], path)
     # The linkage triangle (a, b, L0 + x) must close, without folding flat, over the stroke.
     a, b, L0, stroke = out["a"], out["b"], out["L0"], out["stroke"]
     c_max = limits.MAX_ABS_LINKAGE_COSINE
-    for name, L in (("L0", L0), ("stroke", L0 + stroke)):
+    for name, L in (("L0", L0), ("stroke", L0 + stroke)) if axis.kind == "swing_arm" else ():
         if not abs(_linkage_cosine(a, b, L)) <= c_max:
             what = "L0" if name == "L0" else "L0 + stroke"
             raise InputError(f"impossible geometry: the cylinder length {what} = {L:g} m cannot "
                              f"join the pivots a = {a:g} m and b = {b:g} m (it must stay inside "
                              f"|a - b| .. a + b = {abs(a - b):g} .. {a + b:g} m with a margin: "
                              f"|cos| <= {c_max:g} at both ends of the stroke)", path, name)
-    return PlantParams(**out)
+    return PlantParams(**out, axis=axis)
 
 
 def load_params(path=None) -> PlantParams:
@@ -73,12 +217,13 @@ def load_params(path=None) -> PlantParams:
     doc = read_json(path)
     if "params" not in doc or not isinstance(doc["params"], dict):
         raise InputError("missing the 'params' object", path, "params")
-    return params_from_dict(doc["params"], path)
+    values = {k: v for k, v in doc["params"].items() if not k.startswith("_")}  # "_doc": help
+    return params_from_dict(values, path, axis_from_doc(doc, path))
 
 
 def params_document(params: PlantParams, **extra) -> dict:
-    doc = {"format": PARAMS_FORMAT, "version": 1, "units": "SI",
-           "params": {k: float(v) for k, v in params._asdict().items()}}
+    doc = {"format": PARAMS_FORMAT, "version": 1, "units": "SI", **axis_document(params.axis),
+           "params": {k: float(getattr(params, k)) for k in NUMERIC_FIELDS}}
     doc.update(extra)
     return doc
 

@@ -26,7 +26,7 @@ import numpy as np
 from . import plant, sensors
 from .controllers import make_controller
 from .experiments import get_experiment
-from .params import PERTURB_ALIASES, PlantParams, SensorParams, perturbable_fields  # noqa: F401
+from .params import NUMERIC_FIELDS, PERTURB_ALIASES, PlantParams, SensorParams, perturbable_fields  # noqa: F401
 from .plant import PlantConfig
 from .rollout import Metrics, rollout
 
@@ -92,8 +92,8 @@ def make_batch(params: PlantParams, experiments: Sequence[str], payloads_kg: Seq
                     rows.append((truth, s0, refs[ei], noise_by_seed[int(seed)]))
                     labels.append({"experiment": name, "payload_kg": float(pay),
                                    "perturbation": dict(pert), "seed": int(seed)})
-    truth = PlantParams(*(jnp.asarray([float(getattr(r[0], f)) for r in rows])
-                          for f in PlantParams._fields))
+    truth = params._replace(  # the axis (static structure) is the base plant's
+        **{f: jnp.asarray([float(getattr(r[0], f)) for r in rows]) for f in NUMERIC_FIELDS})
     batch = ScenarioBatch(truth=truth, state0=jnp.asarray(np.stack([r[1] for r in rows])),
                           x_ref=jnp.asarray(np.stack([r[2] for r in rows])),
                           noise=jnp.asarray(np.stack([r[3] for r in rows])))

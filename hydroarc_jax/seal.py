@@ -24,7 +24,7 @@ import numpy as np
 from . import __version__
 from .errors import InputError
 from .jsonfiles import sha256_json, to_jsonable
-from .params import PlantParams
+from .params import NUMERIC_FIELDS, PlantParams
 
 SEAL_FORMAT = "hydroarc.seal"
 SEAL_VERSION = 1
@@ -37,7 +37,13 @@ def gain_values(gains) -> dict:
 
 
 def plant_values(params: PlantParams) -> dict:
-    return {k: float(v) for k, v in params._asdict().items()}
+    """{field: float} of the plant's numbers, and ``axis``: its structure (geometry kind,
+    payload lever arm, lever table, gravity) as the file's blocks ({} for the paper's arm)."""
+    from .plant_files import axis_document
+
+    out = {k: float(getattr(params, k)) for k in NUMERIC_FIELDS}
+    out["axis"] = axis_document(params.axis)
+    return out
 
 
 def plant_structure(valve_order: int, n_substeps: int) -> dict:

@@ -1029,6 +1029,7 @@ def _physical(params: PlantParams, fallback: PlantParams, warnings, reasons) -> 
     """Clamp what the physics forbids (a leakage fitted slightly negative, say) and check
     the result loads as a parameter file. A clamped value is at its bound: a verdict reason."""
     vals = params._asdict()
+    axis = vals.pop("axis")  # structure, not a fitted number
     for k in ("Ctm", "Cem1", "Cem2", "Fc", "Fs", "b_v"):
         if vals[k] < 0:
             warnings.append(f"{k} came out negative ({vals[k]:.3g}); set to 0")
@@ -1040,7 +1041,7 @@ def _physical(params: PlantParams, fallback: PlantParams, warnings, reasons) -> 
             warnings.append(f"{k} is not finite; kept {getattr(fallback, k)}")
             vals[k] = float(getattr(fallback, k))
     return plant_files.params_from_dict({k: float(v) for k, v in vals.items()},
-                                        "identified parameters")
+                                        "identified parameters", axis)
 
 
 def _static_record(st: StaticResult | None) -> dict | None:

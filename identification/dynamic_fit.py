@@ -110,7 +110,7 @@ class FitProblem:
         return self.spec.kinds
 
     def data(self) -> FitData:
-        base = PlantParams(*(jnp.asarray(v, dtype=float) for v in self.base))
+        base = self.base.map_numeric(lambda v: jnp.asarray(v, dtype=float))
         return FitData(base, jnp.asarray(self.p_init, dtype=float),
                        jnp.asarray(self.sigma, dtype=float), Segments(*(jnp.asarray(a) for a in self.segs)))
 
@@ -380,7 +380,7 @@ def predict(params: PlantParams, segs: Segments, Ts: float, config: PlantConfig 
     Nothing is fitted: the held-out prediction and the report's curves."""
     S = segs.u.shape[0]
     deltas = np.zeros((S, 4)) if deltas is None else np.asarray(deltas, float)
-    data = FitData(PlantParams(*(jnp.asarray(v, dtype=float) for v in params)), jnp.zeros(0),
+    data = FitData(params.map_numeric(lambda v: jnp.asarray(v, dtype=float)), jnp.zeros(0),
                    jnp.ones(3), Segments(*(jnp.asarray(a) for a in segs)))
     return np.asarray(predict_segments(jnp.zeros(0), jnp.asarray(deltas), data,
                                        FitSpec((), float(Ts), config)))

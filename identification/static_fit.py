@@ -22,7 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from hydroarc_jax.geometry import kinematics
+from hydroarc_jax.geometry import gravity_force, kinematics
 from hydroarc_jax.params import PlantParams
 from hydroarc_jax.plant import PlantConfig
 
@@ -56,22 +56,24 @@ def valve_state(u, Ts, params: PlantParams, config: PlantConfig = PlantConfig())
 
 @jax.jit
 def _kinematics_grid(x, params: PlantParams):
-    _, dq, d2q = jax.vmap(lambda xx: kinematics(xx, params))(x)
-    return dq, d2q
+    q, dq, d2q = jax.vmap(lambda xx: kinematics(xx, params))(x)
+    return dq, d2q, gravity_force(q, dq, params)
 
 
 def _inertial_force(x, v, params: PlantParams):
-    """((J0 + J1) q' q'' v^2, the effective mass (J0 + J1) q'^2) at positions ``x``.
+    """((J0 + J1) q' q'' v^2 - F_g, the effective mass (J0 + J1) q'^2) at positions ``x``:
+    the force the chambers spend besides friction at steady speed, the gravity load F_g of
+    an axis with a gravity block included (the known geometry and payload, as the inertia).
 
     q' and q'' come from autodiff of the geometry on a fixed grid over the stroke (one
     compilation for every window) and are interpolated; they are smooth, so 10001 points give
     errors far below the force resolution.
     """
     grid = np.linspace(-0.01, params.stroke + 0.01, 10001)
-    dq, d2q = (np.asarray(a) for a in _kinematics_grid(jnp.asarray(grid), params))
+    dq, d2q, fg = (np.asarray(a) for a in _kinematics_grid(jnp.asarray(grid), params))
     dq_x, d2q_x = np.interp(x, grid, dq), np.interp(x, grid, d2q)
     J = params.J0 + params.J1
-    return J * dq_x * d2q_x * v * v, J * dq_x * dq_x
+    return J * dq_x * d2q_x * v * v - np.interp(x, grid, fg), J * dq_x * dq_x
 
 
 @dataclass

@@ -14,6 +14,7 @@ from cli_harness import check_guarantees
 from hydroarc_jax import gains_files, input_limits, plant_files
 from hydroarc_jax.errors import InputError
 from hydroarc_jax.jsonfiles import data_path
+from hydroarc_jax.params import NUMERIC_FIELDS
 
 
 def _params_doc():
@@ -112,7 +113,7 @@ def test_every_plant_limit_has_a_reason_and_the_bundled_plant_is_inside():
     p = plant_files.load_params()
     for name, (lo, hi, reason) in input_limits.PLANT_RANGES.items():
         assert lo <= getattr(p, name) <= hi and reason, name
-    assert set(input_limits.PLANT_RANGES) == set(p._fields)
+    assert set(input_limits.PLANT_RANGES) == set(NUMERIC_FIELDS)  # every field but the axis
 
 
 def test_reference_filter_bandwidth_is_bounded(tmp_path):

@@ -104,3 +104,35 @@ def test_swing_arm_closed_form_derivatives():
     xc = jnp.array([-0.04, -0.035])  # cosine clipped: every derivative 0, as autodiff's
     assert np.all(np.asarray(kinematics(xc, p)[1]) == 0.0)
     assert all(np.all(np.asarray(g) == 0.0) for g in geometry_derivatives(xc, p))
+
+
+def _boom_truth():
+    """A vertical boom: gravity on the arm and the payload (its partials with respect to x)."""
+    from hydroarc_jax.axis import Axis, Gravity
+
+    axis = Axis(gravity=Gravity(angle0=np.radians(-20.0), arm_mass=60.0, arm_com=0.9))
+    return _truth()._replace(axis=axis)
+
+
+def _table_truth():
+    from hydroarc_jax.axis import Axis
+
+    xs = np.linspace(-0.02, 0.30, 9)
+    qs = [float(swing_arm_angle(jnp.asarray(x), PlantParams())) for x in xs]
+    grav = _boom_truth().axis.gravity
+    return _truth()._replace(axis=Axis(kind="table", table_x=tuple(xs), table_q=tuple(qs),
+                                       gravity=grav))
+
+
+@pytest.mark.parametrize("make", [_boom_truth, _table_truth], ids=["gravity-boom", "table"])
+def test_substep_vjp_with_gravity_and_table(make):
+    c, u, ct = _states(2)
+    p = make()
+    config = PlantConfig(valve_order=1)
+    step = jax.jit(lambda cc, uu, w: jax.vjp(
+        lambda a, b: plant._rk4_components(a, b, DT, p, config), cc, uu)[1](w))
+    ref_c, ref_u = step(c, u, ct)
+    got_c, got_u = jax.jit(lambda cc, uu, w: substep_vjp(cc, uu, DT, p, config, w))(c, u, ct)
+    for i, (a, b) in enumerate(zip(got_c, ref_c)):
+        assert _close(a, b) <= 1e-10, (i, _close(a, b))
+    assert _close(got_u, ref_u) <= 1e-10, _close(got_u, ref_u)

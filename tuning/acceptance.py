@@ -52,7 +52,12 @@ import numpy as np
 
 from hydroarc_jax import jsonfiles, plant_files
 from hydroarc_jax.errors import InputError
-from hydroarc_jax.experiments import EXPERIMENT_NAMES, get_experiment
+from hydroarc_jax.experiments import (
+    EXPERIMENT_NAMES,
+    experiment_order,
+    get_experiment,
+    is_experiment,
+)
 from hydroarc_jax.params import PlantParams
 from hydroarc_jax.rollout import DIVERGED_CAUSES
 
@@ -293,9 +298,10 @@ class _Reader:
         if not v:
             raise self.err("expected at least one experiment", name)
         for i, e in enumerate(v):
-            if e not in EXPERIMENT_NAMES:
-                raise self.err(f"unknown experiment {e!r}; valid: {', '.join(EXPERIMENT_NAMES)}",
-                               f"{name}[{i}]")
+            if not isinstance(e, str) or not is_experiment(e):
+                raise self.err(f"unknown experiment {e!r}; valid: {', '.join(EXPERIMENT_NAMES)}, "
+                               "FILE.json:NAME or FILE.csv (a path relative to the working "
+                               "folder)", f"{name}[{i}]")
         return tuple(v)
 
     def numbers(self, obj, name, default, lo=None):
@@ -355,7 +361,7 @@ class _Reader:
             where = f"{name}[{i}]"
             self.keys(t, where, {"experiment", "metric", "min_relative", "payloads"},
                       required={"experiment", "min_relative"})
-            if t["experiment"] not in EXPERIMENT_NAMES:
+            if not isinstance(t["experiment"], str) or not is_experiment(t["experiment"]):
                 raise self.err(f"unknown experiment {t['experiment']!r}", f"{where}.experiment")
             metric = t.get("metric", "max_error_settled")
             if metric not in TARGET_METRICS:
@@ -393,18 +399,19 @@ def move_demand(experiment: str, params: PlantParams, payload_kg: float,
     import jax.numpy as jnp
 
     from hydroarc_jax.friction import friction_force
-    from hydroarc_jax.geometry import kinematics
+    from hydroarc_jax.geometry import gravity_force, kinematics
 
     exp = get_experiment(experiment)
     x = np.asarray(exp.x_ref(Ts))
     v = np.gradient(x, Ts)
     a = np.gradient(v, Ts)
     t = params._replace(payload_kg=float(payload_kg))
-    _, dq, d2q = jax.vmap(lambda xx: kinematics(xx, t))(jnp.asarray(x))
+    q, dq, d2q = jax.vmap(lambda xx: kinematics(xx, t))(jnp.asarray(x))
+    fg = np.asarray(gravity_force(q, dq, t))  # zero without a gravity block
     dq, d2q = np.asarray(dq), np.asarray(d2q)
     J = t.J0 + t.J1
     F = J * dq * dq * a + J * dq * d2q * v * v + np.asarray(friction_force(jnp.asarray(v), t))
-    F = F - t.f_dist
+    F = F - t.f_dist - fg
     dP = t.Ps - t.Pr
     vp, vm = np.maximum(v, 0.0), np.maximum(-v, 0.0)
     drop1 = lambda vv: (t.A1 * vv / (t.kq1 * t.u_max)) ** 2
@@ -582,8 +589,8 @@ def evaluate_acceptance(spec: AcceptanceSpec, tuned_rows: Sequence[Mapping],
     if sorted(map(_scenario_key, tuned_rows)) != sorted(map(_scenario_key, initial_rows)):
         raise ValueError("tuned and initial rows cover different scenarios")
     tuned, initial = _group(tuned_rows), _group(initial_rows)
-    order = lambda k: (EXPERIMENT_NAMES.index(k[0]),) + tuple(k[1:])
-    experiments = sorted({k[0] for k in tuned}, key=EXPERIMENT_NAMES.index)
+    order = lambda k: (experiment_order(k[0]),) + tuple(k[1:])
+    experiments = sorted({k[0] for k in tuned}, key=experiment_order)
     payloads = sorted({k[1] for k in tuned})
     if feasibility is None:
         params = params if params is not None else plant_files.load_params()

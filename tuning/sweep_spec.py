@@ -13,7 +13,7 @@ import numpy as np
 from hydroarc_jax import input_limits
 from hydroarc_jax.controllers.registry import CONTROLLER_NAMES, gain_names, gain_specs
 from hydroarc_jax.errors import InputError
-from hydroarc_jax.experiments import EXPERIMENT_NAMES
+from hydroarc_jax.experiments import EXPERIMENT_NAMES, is_experiment
 from hydroarc_jax.params import PAYLOAD_RANGE_KG
 
 DEFAULT_PAYLOADS_KG = (0.0, 15.0, 30.0, 45.0)
@@ -153,9 +153,9 @@ def check_experiments(names) -> list[str]:
     if not names:
         raise InputError("no experiments given", field="--experiments")
     for n in names:
-        if n not in EXPERIMENT_NAMES:
-            raise InputError(f"unknown experiment {n!r}; valid: {', '.join(EXPERIMENT_NAMES)}",
-                             field="--experiments")
+        if not is_experiment(n):
+            raise InputError(f"unknown experiment {n!r}; valid: {', '.join(EXPERIMENT_NAMES)}, "
+                             "FILE.json:NAME or FILE.csv", field="--experiments")
     return names
 
 

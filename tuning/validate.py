@@ -37,7 +37,7 @@ import jax
 import numpy as np
 
 from hydroarc_jax import jsonfiles, plant_files
-from hydroarc_jax.experiments import EXPERIMENT_NAMES
+from hydroarc_jax.experiments import EXPERIMENT_NAMES, experiment_order  # noqa: F401
 from hydroarc_jax.params import PlantParams, SensorParams
 from hydroarc_jax.plant import PlantConfig
 from hydroarc_jax.seal import make_seal, plant_structure
@@ -170,7 +170,7 @@ def validate(controller: str, tuned_gains, initial_gains, params: PlantParams | 
     spec = resolve_acceptance(acceptance)
     sc = spec.scenarios
     exps = _union(sc.experiments, experiments)
-    exps.sort(key=EXPERIMENT_NAMES.index)
+    exps.sort(key=experiment_order)
     pays = sorted({float(p) for p in _union(sc.payloads_kg, payloads_kg)})
     seeds_all = _union([int(s) for s in sc.seeds], [int(s) for s in seeds])
     perts = sc.perturbation_dicts()

@@ -127,7 +127,8 @@ def _check_inputs(controller, gains, params, Ts, sensor_params):
     Ts = float(Ts)
     if not (math.isfinite(Ts) and Ts > 0):
         raise InputError(f"the sample time must be > 0, got {Ts!r}", field="Ts")
-    for name, v in list(gains._asdict().items()) + list(params._asdict().items()):
+    numeric = [(k, getattr(params, k)) for k in params._fields if k != "axis"]
+    for name, v in list(gains._asdict().items()) + numeric:
         if not np.all(np.isfinite(np.asarray(v, dtype=float))):
             raise InputError(f"must be finite, got {v!r}", field=name)
     return gains, Ts

@@ -25,12 +25,10 @@ def make_controller(name: str, gains, model, Ts: float = 1e-3, geometry=None, **
 
     ``options`` go to the valve-aware ARC only (``noise``, ``ablate``; see
     :class:`ArcValveController`)."""
-    from ..geometry import swing_arm_angle
     from .arc import ArcController
     from .arc_valve import VALVE_VARIANTS, ArcValveController
     from .pid import PidController
 
-    geometry = geometry or swing_arm_angle
     family = controller_spec(name).family  # ValueError naming the valid ones if unknown
     if name in VALVE_VARIANTS:
         return ArcValveController(gains=gains, model=model, variant=name, Ts=Ts,

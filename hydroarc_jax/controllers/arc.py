@@ -12,6 +12,12 @@ consistently with the plant.
 Modelled friction compensation (bb, Ffb) is zero, as in the paper's experiments: the friction
 of the truth plant is left to the adaptation of theta2 and to the robust feedback.
 
+Gravity (an axis with a gravity block): the known part of the load, the arm's own weight
+(or a linear axis's moving mass) from the nominal model, is compensated like a known force
+on the rod, Fgb(x1) = F_g,arm(x1) / (Sc3 A1) added to the load pressure wherever PL drives
+the motion (x2' = theta1/m0b (PL + Fgb) - pq x2^2 + theta2/m0b). The payload's weight is
+unknown, as its mass is: it is left to theta2 and to the robust feedback.
+
 theta2 is written over the scaled m0b (a scaled force: an equivalent load pressure), as the
 spec allows; this keeps Gamma_2 = 0.15 meaningful.
 """
@@ -20,12 +26,12 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-from typing import Callable, NamedTuple
+from typing import Callable, NamedTuple, Optional
 
 import jax
 import jax.numpy as jnp
 
-from ..geometry import kinematics, swing_arm_angle
+from ..geometry import gravity_force, has_gravity, kinematics
 from ..numerics import safe_div, safe_sqrt
 from ..params import ArcGains, PlantParams
 from .scaling import SC3, SC4, ScaledModel, scaled_model  # noqa: F401  (re-exported)
@@ -76,7 +82,7 @@ class ArcController:
     model: PlantParams
     variant: str = "arc1"
     Ts: float = 1e-3
-    geometry: Callable = swing_arm_angle
+    geometry: Optional[Callable] = None  # None: the kind the model's axis names
     #: Terms to remove, for studying the law (and for tests proving each term matters):
     #: "alpha2dot_c" drops the compensation of d(alpha2)/dt, "adaptation_sign" flips tau.
     ablate: tuple = ()
@@ -85,6 +91,18 @@ class ArcController:
     def _m0b(self, x1):
         _, dq, _ = kinematics(x1, self.model, self.geometry)
         return self.model.J0 * dq * dq / (SC3 * self.model.A1)
+
+    def _gravity_b(self, x1):
+        """The known gravity load as a scaled load pressure (None: no gravity block)."""
+        if not has_gravity(self.model):
+            return None
+        q, dq, _ = kinematics(x1, self.model, self.geometry)
+        return gravity_force(q, dq, self.model, payload=False) / (SC3 * self.model.A1)
+
+    def _driving(self, PL, x1):
+        """The scaled force that accelerates the load: PL plus the known gravity load."""
+        fg = self._gravity_b(x1)
+        return PL if fg is None else PL + fg
 
     def _inertia(self, x1, m0b_fixed):
         """(m0b, pq) at x1; ARC2 uses its frozen constant and no centripetal term."""
@@ -102,6 +120,9 @@ class ArcController:
         z2 = x2 - x2eq
         x2eq_dot = xd2 - g.kp * (x2 - xd1)
         alpha2a = m0b / theta[0] * (x2eq_dot + pq * x2 * x2 - theta[1] / m0b)
+        fg = self._gravity_b(x1)
+        if fg is not None:
+            alpha2a = alpha2a - fg
         alpha2 = alpha2a - g.k2s * z2
         return alpha2, (alpha2a, z1, z2, m0b, pq)
 
@@ -118,7 +139,7 @@ class ArcController:
         m0b, pq = self._inertia(x1, state.m0b_fixed)
         th = state.theta
         PL = x3 - sm.Ac * x4
-        x2hat_dot = th[0] / m0b * PL - pq * x2 * x2 + th[1] / m0b
+        x2hat_dot = th[0] / m0b * self._driving(PL, x1) - pq * x2 * x2 + th[1] / m0b
         return jnp.stack([x1, x2, x2hat_dot])
 
     def step(self, state: ArcState, y, ref):
@@ -135,7 +156,8 @@ class ArcController:
         PL = x3 - sm.Ac * x4
 
         m0b, pq = self._inertia(x1, state.m0b_fixed)
-        x2hat_dot = th[0] / m0b * PL - pq * x2 * x2 + th[1] / m0b  # (13)
+        PLg = self._driving(PL, x1)  # PL, plus the known gravity load if any
+        x2hat_dot = th[0] / m0b * PLg - pq * x2 * x2 + th[1] / m0b  # (13)
 
         f = lambda a, b, c, d, e: self._alpha2(a, b, c, d, e, th, state.m0b_fixed)
         primals = (x1, x2, xd, xd1, xd2)
@@ -167,9 +189,11 @@ class ArcController:
         # of Gamma tau, then a clip to the bounds. For a diagonal Gamma and box bounds this
         # is exactly the discontinuous projection evaluated at the sample instants, and it
         # guarantees every estimate stays in its box whatever tau is.
-        phi2 = jnp.stack([alpha2a / m0b, 1.0 / m0b, zero, zero, zero, zero])
+        fg = self._gravity_b(x1)
+        phi2 = jnp.stack([(alpha2a if fg is None else alpha2a + fg) / m0b, 1.0 / m0b,
+                          zero, zero, zero, zero])
         phi3 = jnp.stack([
-            (w_ratio * z2 - da2_dx2 * PL) / m0b,
+            (w_ratio * z2 - da2_dx2 * PLg) / m0b,
             -da2_dx2 / m0b,
             -(sm.A1b * h1 + sm.A2b * sm.Ac * h2) * x2 + alpha3a,
             -(h1 + sm.Ac * h2) * (x3 - x4),

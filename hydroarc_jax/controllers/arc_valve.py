@@ -54,12 +54,11 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-from typing import Callable, NamedTuple
+from typing import Callable, NamedTuple, Optional
 
 import jax
 import jax.numpy as jnp
 
-from ..geometry import swing_arm_angle
 from ..params import ArcGains, ArcValveGains, PlantParams
 from ..reference import discretize, filter_matrices
 from .arc import SC3, SC4, ArcController, ArcState, flow_gains, scaled_model
@@ -103,7 +102,7 @@ class ArcValveController:
     model: PlantParams
     variant: str = "arc1v"
     Ts: float = 1e-3
-    geometry: Callable = swing_arm_angle
+    geometry: Optional[Callable] = None  # None: the kind the model's axis names
     ablate: tuple = ()
     noise: str = "predict"
     #: also move theta_hat along its rate (theta_new - theta) / Ts in the jvp (a study
@@ -140,7 +139,7 @@ class ArcValveController:
         x3, x4 = y[2] / SC3, y[3] / SC3
         m0b, pq = self.arc._inertia(x1, arc_state.m0b_fixed)
         PL = x3 - sm.Ac * x4
-        x2_dot = th[0] / m0b * PL - pq * x2 * x2 + th[1] / m0b
+        x2_dot = th[0] / m0b * self.arc._driving(PL, x1) - pq * x2 * x2 + th[1] / m0b
         h1 = 1.0 / (1.0 + sm.Ah1 * x1)
         h2 = 1.0 / (sm.kv - sm.Ah2 * x1)
         u = xv / SC4
