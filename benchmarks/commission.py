@@ -31,6 +31,7 @@ import argparse
 import dataclasses
 import json
 import os
+import resource
 import subprocess
 import sys
 import time
@@ -135,6 +136,9 @@ def run_one(method: str, plant: str, start: str, seed: int, cache: Path) -> dict
             "fast_p2p_change": fp, "train_feasible": r.feasible,
             "train_max_g": max(r.constraints.values()), "search_start": r.search_start,
             "kept_start": r.kept_start, "wall_s": wall,
+            # CPU seconds of the whole process: on a shared machine the wall clock measures
+            # the others' load; this is what a quiet machine would spend (over its cores)
+            "cpu_s": sum(resource.getrusage(resource.RUSAGE_SELF)[:2]),
             "loadavg": os.getloadavg()}
 
 
@@ -167,6 +171,8 @@ def main(argv=None) -> int:
     ap.add_argument("--starts", default="paper")
     ap.add_argument("--seeds", default="1")
     ap.add_argument("--out", default="bench_out/commission")
+    ap.add_argument("--cells", metavar="M:P:S:SEED,...",
+                    help="run these cells instead of the product of the lists above")
     ap.add_argument("--summary", metavar="RUNS_JSONL")
     ap.add_argument("--one", nargs=4, metavar=("METHOD", "PLANT", "START", "SEED"),
                     help=argparse.SUPPRESS)
@@ -185,30 +191,36 @@ def main(argv=None) -> int:
     runs = out / "runs.jsonl"
     names = lambda t, valid: [x for x in t.split(",") if x and (x in valid or sys.exit(
         f"unknown {x!r}; valid: {', '.join(valid)}"))]
-    for m in names(a.methods, METHODS):
-        for p in names(a.plants, PLANTS):
-            for s in names(a.starts, STARTS):
-                for seed in [int(x) for x in a.seeds.split(",")]:
-                    env = {**os.environ, "PYTHONPATH": str(ROOT)}
-                    t0 = time.perf_counter()
-                    proc = subprocess.run([sys.executable, __file__, "--one", m, p, s,
-                                           str(seed), "--out", str(out)], env=env,
-                                          capture_output=True, text=True)
-                    line = next((x for x in proc.stdout.splitlines()
-                                 if x.startswith("RESULT ")), None)
-                    if line is None:
-                        print(f"{m} {p} {s} {seed}: failed\n{proc.stderr[-2000:]}",
-                              file=sys.stderr)
-                        continue
-                    row = json.loads(line[7:])
-                    row["process_wall_s"] = time.perf_counter() - t0
-                    with runs.open("a") as f:
-                        f.write(json.dumps(row) + "\n")
-                    print(f"{m} {p} {s} seed {seed}: validated {row['validated']} "
-                          f"({row['n_failed']} failed), fast-p2p {row['fast_p2p_change']:+.1%}, "
-                          f"held-out {row['heldout_reference']:.4g} -> "
-                          f"{row['heldout_tuned']:.4g}, {row['wall_s']:.0f} s, load "
-                          f"{row['loadavg'][0]:.1f}", flush=True)
+    if a.cells:
+        cells = [tuple(c.split(":")) for c in a.cells.split(",") if c]
+        for m, p, s, _ in cells:
+            names(m, METHODS), names(p, PLANTS), names(s, STARTS)
+    else:
+        cells = [(m, p, s, seed) for m in names(a.methods, METHODS)
+                 for p in names(a.plants, PLANTS) for s in names(a.starts, STARTS)
+                 for seed in a.seeds.split(",")]
+    for m, p, s, seed in cells:
+        seed = int(seed)
+        env = {**os.environ, "PYTHONPATH": str(ROOT)}
+        t0 = time.perf_counter()
+        proc = subprocess.run([sys.executable, __file__, "--one", m, p, s,
+                               str(seed), "--out", str(out)], env=env,
+                              capture_output=True, text=True)
+        line = next((x for x in proc.stdout.splitlines()
+                     if x.startswith("RESULT ")), None)
+        if line is None:
+            print(f"{m} {p} {s} {seed}: failed\n{proc.stderr[-2000:]}",
+                  file=sys.stderr)
+            continue
+        row = json.loads(line[7:])
+        row["process_wall_s"] = time.perf_counter() - t0
+        with runs.open("a") as f:
+            f.write(json.dumps(row) + "\n")
+        print(f"{m} {p} {s} seed {seed}: validated {row['validated']} "
+              f"({row['n_failed']} failed), fast-p2p {row['fast_p2p_change']:+.1%}, "
+              f"held-out {row['heldout_reference']:.4g} -> "
+              f"{row['heldout_tuned']:.4g}, {row['wall_s']:.0f} s, load "
+              f"{row['loadavg'][0]:.1f}", flush=True)
     if runs.is_file():
         print(summary([json.loads(x) for x in runs.read_text().splitlines() if x]))
     return 0

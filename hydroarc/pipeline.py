@@ -122,9 +122,11 @@ def check_config(cfg: PipelineConfig) -> None:
 
     from .tune_cmd import parse_horizons
 
+    if cfg.controller == AUTO:  # checked as ARC1's settings; ARC1-V takes the same names
+        cfg = dataclasses.replace(cfg, controller=AUTO_CONTROLLERS[0])
     if cfg.controller not in CONTROLLER_NAMES:
         raise InputError(f"unknown controller {cfg.controller!r}; valid: "
-                         f"{', '.join(CONTROLLER_NAMES)}", field=_key("controller"))
+                            f"{', '.join(CONTROLLER_NAMES)}, {AUTO}", field=_key("controller"))
     if cfg.method not in METHODS:
         raise InputError(f"unknown method {cfg.method!r}; valid: {', '.join(METHODS)}",
                          field=_key("method"))
@@ -149,9 +151,13 @@ def check_config(cfg: PipelineConfig) -> None:
     if cfg.payloads_kg:
         input_limits.check_payloads(cfg.payloads_kg, cfg.allow_payload_outside,
                                     field=_key("payloads_kg"))
-    for path in (cfg.init, cfg.reference, *cfg.candidates):
+    for path in (cfg.init, *cfg.candidates):
         if path is not None:
             gains_files.load_gains(path, cfg.controller)  # InputError naming the file and field
+    if cfg.reference is not None:  # may be another controller's gains (the one the machine runs)
+        from tuning.tune import gains_controller
+
+        gains_files.load_gains(cfg.reference, gains_controller(cfg.reference, cfg.controller))
     AcceptanceSpec.load(cfg.accept)
 
 
@@ -212,6 +218,71 @@ def tune_stage(cfg: PipelineConfig, params, out_dir=None, *, progress: bool = Tr
                       progress=progress, candidates=start_candidates(cfg), devices=devices)
 
 
+#: ``controller="auto"``: tune each of these, keep the validated one with the better held-out
+#: objective (both judged against the same reference: the ARC1 gains the machine runs).
+AUTO = "auto"
+AUTO_CONTROLLERS = ("arc1", "arc1v")
+
+
+def arc1v_start(arc1_gains):
+    """ARC1-V gains from ARC1 gains: the same ARC fields (same scaled units, same order),
+    the valve step's own gains (k4, deriv_hz) at their defaults: where a machine that runs
+    these ARC1 gains starts ARC1-V from."""
+    from hydroarc_jax.params import ArcValveGains
+
+    return ArcValveGains(**{k: getattr(arc1_gains, k) for k in arc1_gains._fields})
+
+
+def _tune_auto(cfg: PipelineConfig, params_file, out: Path, progress: bool, log):
+    """Tune every controller of :data:`AUTO_CONTROLLERS` from the machine's ARC1 gains,
+    each judged against ``cfg.reference`` (ARC1 gains), each into OUT/tune/<controller>/;
+    returns (the kept result, why it was kept)."""
+    from tuning.tune import summary_lines, write_outputs
+
+    results = {}
+    for c in AUTO_CONTROLLERS:
+        init = cfg.init
+        cands = cfg.candidates
+        if c != AUTO_CONTROLLERS[0]:
+            start = arc1v_start(gains_files.load_gains(cfg.init, AUTO_CONTROLLERS[0])[1])
+            init = str((out / "inputs" / f"{c}_start.json").resolve())
+            gains_files.save_gains(init, c, start, provenance={
+                "source": f"{cfg.init} (ARC1 gains; the valve step's gains at their defaults)"})
+            cands = ()  # ARC1 files: not ARC1-V starts
+        cfg_c = dataclasses.replace(cfg, controller=c, init=init, candidates=cands)
+        _say(log, f"      {AUTO}: tuning {c} from {init}")
+        r = tune_stage(cfg_c, params_file, out / "tune" / c, progress=progress)
+        write_outputs(r, out / "tune" / c)
+        for line in summary_lines(r):
+            _say(log, f"        {c}: {line}")
+        results[c] = r
+    return pick_controller(results)
+
+
+def pick_controller(results: dict):
+    """(result, why) of :data:`AUTO`: the validated result with the lowest held-out objective;
+    when none validated, the one with the fewest failed criteria (then the lowest held-out
+    objective), said as such."""
+    def failed(r):
+        summ = (r.validation.acceptance or {}).get("summary", {}) if r.validation else {}
+        return sum(s["failed"] for s in summ.values()) if summ else 10**9
+
+    def held(r):
+        return r.validation.loss_tuned if r.validation is not None else float("inf")
+
+    desc = "; ".join(f"{c}: {'validated' if r.validated else f'not validated ({failed(r)} failed)'}"
+                     f", held-out objective {held(r):.4g}" for c, r in results.items())
+    ok = {c: r for c, r in results.items() if r.validated}
+    if ok:
+        c = min(ok, key=lambda k: held(ok[k]))
+        why = (f"kept {c}, the validated controller with the lower held-out objective "
+               f"(both judged against the same reference) - {desc}")
+    else:
+        c = min(results, key=lambda k: (failed(results[k]), held(results[k])))
+        why = f"none validated; reported {c}, the one with the fewest failed criteria - {desc}"
+    return results[c], why
+
+
 def run_pipeline(logs: Sequence | str | Path | None = None, out_dir: str | Path | None = None,
                  controller: str | None = None, iterations: int | None = None,
                  horizon_s: float | None = None, payloads_kg: Sequence[float] | None = None,
@@ -234,7 +305,10 @@ def run_pipeline(logs: Sequence | str | Path | None = None, out_dir: str | Path 
     Args:
       logs: CSV logs or folders (None: the bundled synthetic set in ``data/logs``).
       out_dir: where every stage writes (see the module docstring).
-      controller: ``arc1``, ``arc1v``, ``arc2`` or ``pid``.
+      controller: ``arc1``, ``arc1v``, ``arc2``, ``pid``, or ``auto`` (:data:`AUTO`: ARC1
+        and ARC1-V tuned from the machine's ARC1 gains, both judged against the same ARC1
+        reference, the validated one with the lower held-out objective kept; each run's
+        files in ``OUT/tune/<controller>/``, the kept one's in ``OUT/tune``).
       init_gains: where the search starts (a gains.json path or a gains pytree): the gains
         the machine runs. Default: the controller's bundled gains (ARC1: the paper's).
       reference_gains: what the acceptance gate's relative criteria and the search's
@@ -276,7 +350,8 @@ def run_pipeline(logs: Sequence | str | Path | None = None, out_dir: str | Path 
         popsize=popsize, sigma0=sigma0, cma_seed=cma_seed,
         tune=None if tuned is None else tuple(tuned), horizons=horizons)
     out = Path(cfg.out)
-    ctrl = cfg.controller
+    # "auto": the start and the reference are ARC1 gains (the machine runs ARC1)
+    ctrl = AUTO_CONTROLLERS[0] if cfg.controller == AUTO else cfg.controller
     # in-memory gains are saved under OUT/inputs so that the written config names files
     repl = {"init": _gains_arg(init_gains, ctrl, out, "init_gains") or cfg.init,
             "reference": _gains_arg(reference_gains, ctrl, out, "reference_gains") or cfg.reference}
@@ -335,13 +410,20 @@ def run_pipeline(logs: Sequence | str | Path | None = None, out_dir: str | Path 
               f"payloads {list(cfg.payloads_kg)} kg, experiments {', '.join(cfg.experiments)} "
               f"(horizon {cfg.horizon_s:g} s; {cfg.horizons or 'no others'}), then the "
               f"acceptance gate on held-out scenarios against {cfg.reference}")
-    res = tune_stage(cfg, params_file, out / "tune", progress=progress)
+    auto_why = None
+    if cfg.controller == AUTO:
+        res, auto_why = _tune_auto(cfg, params_file, out, progress, log)
+        ctrl = res.controller
+    else:
+        res = tune_stage(cfg, params_file, out / "tune", progress=progress)
     paths = write_outputs(res, out / "tune")
     gains_file = paths["gains"]
     timings["tune"] = time.perf_counter() - t0
     _say(log, f"      -> {gains_file} ({timings['tune']:.0f} s)")
     for line in summary_lines(res):
         _say(log, f"      {line}")
+    if auto_why:
+        _say(log, f"      {auto_why}")
 
     # 3. export (validated gains only: the export refuses the rest, and so does the pipeline)
     exported = []
@@ -372,9 +454,10 @@ def run_pipeline(logs: Sequence | str | Path | None = None, out_dir: str | Path 
     for exp, payload in report_cases:
         runs, row = {}, {"experiment": exp, "payload_kg": payload}
         # "initial": the gate's reference (the gains the machine runs today)
-        for label, gains in (("initial", ref_gains), ("tuned", res.gains)):
-            r = simulate(ctrl, exp, payload, params=params, gains=gains, seed=1000)
-            runs[f"{ctrl} {label}"] = r.series
+        ref_ctrl = res.reference_controller or ctrl
+        for label, c, gains in (("initial", ref_ctrl, ref_gains), ("tuned", ctrl, res.gains)):
+            r = simulate(c, exp, payload, params=params, gains=gains, seed=1000)
+            runs[f"{c} {'reference' if label == 'initial' else label}"] = r.series
             row[label] = r.summary
         rows.append(row)
         fig_path = out / f"compare_{exp}_{payload:g}kg.png"
@@ -388,7 +471,8 @@ def run_pipeline(logs: Sequence | str | Path | None = None, out_dir: str | Path 
                             timings_s=timings, config=cfg)
     result.report = out / "report.md"
     truth = _synthetic_truth(logs)
-    jsonfiles.write_atomic(result.report, pipeline_markdown(result, ident, res, figures, truth))
+    jsonfiles.write_atomic(result.report, pipeline_markdown(result, ident, res, figures, truth,
+                                                            auto_why))
     _say(log, f"done: {result.report}")
     return result
 
@@ -426,7 +510,8 @@ def _pct(new, old):
     return f"{100.0 * (new / old - 1.0):+.0f} %" if old else "n/a"
 
 
-def pipeline_markdown(result: PipelineResult, ident, tune_res, figures, truth=None) -> str:
+def pipeline_markdown(result: PipelineResult, ident, tune_res, figures, truth=None,
+                      auto_why: str | None = None) -> str:
     out = result.out_dir
     rel = lambda p: str(Path(p).relative_to(out)) if str(p).startswith(str(out)) else str(p)
     lines = ["# hydroarc pipeline report", "",
@@ -448,7 +533,6 @@ def pipeline_markdown(result: PipelineResult, ident, tune_res, figures, truth=No
     from tuning.tune import summary_lines
 
     prov = tune_res.provenance
-    cfg = result.config
     lines += ["", "## 2. Tuning", "",
               f"Gains: `{rel(result.gains_file)}`; history `tune/history.csv`, figure "
               "`tune/tuning.png`, validation `tune/validation.json`; the run's settings "
@@ -461,6 +545,8 @@ def pipeline_markdown(result: PipelineResult, ident, tune_res, figures, truth=No
                      f"started from {prov.get('search_start')}")
     lines += [f"- Method: {tune_res.method} ({prov.get('description', '')}), best point at "
               f"iteration {tune_res.best_iteration}", ""]
+    if auto_why:
+        lines += [f"Controller `{tune_res.controller}` ({AUTO}): {auto_why}", ""]
     lines += ["Three different numbers, each on its line:", ""]
     lines += [f"- {line}" for line in summary_lines(tune_res)]
     ref = tune_res.reference_gains

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import argparse
 
 from hydroarc_jax.errors import InputError
 
@@ -37,7 +36,13 @@ def register(sub):
     p.add_argument("--config", metavar="FILE",
                    help=f"TOML file with any of the options below (e.g. OUT/{CONFIG_FILE} of "
                         "an earlier run); unknown keys are refused")
-    options.add_controller(p, default=None)
+    from hydroarc_jax.controllers.registry import CONTROLLERS
+
+    p.add_argument("--controller", choices=(*CONTROLLERS, "auto"), default=None,
+                   help="the controller to tune; auto: tune ARC1 and ARC1-V from the machine's "
+                        "ARC1 gains, both judged against the same reference, and keep the "
+                        "validated one with the lower held-out objective (the report says "
+                        "why)" + dflt(d.controller))
     p.add_argument("--init", metavar="GAINS",
                    help="gains.json the search starts from: the gains the machine runs "
                         "(default: the controller's bundled gains; ARC1: the paper's)")

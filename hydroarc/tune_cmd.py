@@ -246,7 +246,11 @@ def run(args) -> int:
     if args.init is not None:
         gains_files.load_gains(args.init, controller)
     if args.reference is not None:
-        gains_files.load_gains(args.reference, controller)
+        from tuning.tune import gains_controller
+
+        # the gate may judge against another controller's gains (the machine runs ARC1,
+        # ARC1-V is tuned): the file's own controller reads it
+        gains_files.load_gains(args.reference, gains_controller(args.reference, controller))
     spec = None
     from tuning.acceptance import AcceptanceSpec
 

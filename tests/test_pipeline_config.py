@@ -206,3 +206,47 @@ def test_the_report_separates_training_feasibility_and_held_out(tmp_path):
     assert "| kp | 19 | 20 | 30 | 1.58 | 1.5 |" in text  # start, reference, tuned, ratios
     assert "| chatter[sine] | +0.000 | -0.100 |" in text
     assert "Loss " not in text  # the old line that read as a contradiction
+
+
+def _fake(controller, validated, held, failed=0):
+    from types import SimpleNamespace
+
+    val = SimpleNamespace(loss_tuned=held, validated=validated,
+                          acceptance={"summary": {"max_error": {"checked": 9, "failed": failed}}})
+    return SimpleNamespace(controller=controller, validated=validated, validation=val)
+
+
+def test_auto_keeps_the_validated_controller_with_the_better_held_out_objective():
+    from hydroarc.pipeline import pick_controller
+
+    r, why = pick_controller({"arc1": _fake("arc1", True, 2.6), "arc1v": _fake("arc1v", True, 2.5)})
+    assert r.controller == "arc1v" and "kept arc1v" in why and "2.6" in why
+    r, why = pick_controller({"arc1": _fake("arc1", True, 2.6),
+                              "arc1v": _fake("arc1v", False, 2.1, failed=2)})
+    assert r.controller == "arc1" and "not validated (2 failed)" in why
+    r, why = pick_controller({"arc1": _fake("arc1", False, 2.6, 3),
+                              "arc1v": _fake("arc1v", False, 2.7, 1)})
+    assert r.controller == "arc1v" and why.startswith("none validated")
+
+
+def test_auto_starts_arc1v_from_the_machines_arc1_gains():
+    from hydroarc.pipeline import arc1v_start
+    from hydroarc_jax.params import ArcValveGains
+
+    paper = gains_files.load_gains(jsonfiles.data_path("gains_arc_paper.json"), "arc1")[1]
+    g = arc1v_start(paper)
+    assert isinstance(g, ArcValveGains)
+    for k in paper._fields:
+        assert getattr(g, k) == getattr(paper, k), k
+    assert (g.k4, g.deriv_hz) == (ArcValveGains().k4, ArcValveGains().deriv_hz)
+
+
+def test_auto_is_a_controller_choice(tmp_path, stubbed):
+    """auto reads the start and the reference as ARC1 gains (what the machine runs)."""
+    from hydroarc.pipeline import run_pipeline
+
+    with pytest.raises(_TuningCalled):
+        run_pipeline(log=None, progress=False, out_dir=tmp_path / "p", controller="auto")
+    a, _ = stubbed[-1]
+    assert a[0] == "arc1"  # ARC1 first, from the paper's gains
+    assert PipelineConfig.load(tmp_path / "p" / CONFIG_FILE).controller == "auto"

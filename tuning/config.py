@@ -255,6 +255,10 @@ class ValidationConfig:
     duration_s: float | None = None
     acceptance: object = None
     reference_gains: object = None
+    #: the controller ``reference_gains`` are for (None: the reference file's ``controller``
+    #: field, else the tuned controller): the machine may run ARC1 while ARC1-V is tuned,
+    #: and switching must not regress any cell against what it runs
+    reference_controller: str | None = None
 
     def __post_init__(self):
         if self.payloads_kg is not None:
@@ -272,7 +276,10 @@ class ValidationConfig:
                 "seed_count": self.seed_count, "duration_s": self.duration_s,
                 "acceptance": None if acc is None else (str(acc) if isinstance(acc, (str, Path))
                                                         else type(acc).__name__),
-                "reference_gains": _describe_gains(self.reference_gains)}
+                "reference_gains": _describe_gains(self.reference_gains),
+                # only when set: the fingerprints of earlier checkpoints stay valid
+                **({"reference_controller": self.reference_controller}
+                   if self.reference_controller is not None else {})}
 
 
 def _describe_gains(g):

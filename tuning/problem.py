@@ -206,7 +206,7 @@ class TuningProblem:
                objective: str = "mean", limits: Limits = Limits(),
                sensor_params: SensorParams = SensorParams(), config: PlantConfig = TRUTH_CONFIG,
                devices=None, block: int | None = None,
-               reference=None) -> "TuningProblem":
+               reference=None, reference_controller: str | None = None) -> "TuningProblem":
         """Build the batch and the constraint structure, and evaluate the initial gains once
         (the reference of the relative limits). ``block``: the population size the forward
         evaluator is compiled for (every forward call is padded to a multiple of it, so the
@@ -214,7 +214,9 @@ class TuningProblem:
         problem is for the gradient, and the reference comes from a gradient evaluation.
         ``reference``: a gains pytree the relative limits (chatter, saturation, error
         no-regression) are taken from instead of the start — the gate's reference gains, so
-        the search and the gate measure "no worse" against the same gains."""
+        the search and the gate measure "no worse" against the same gains.
+        ``reference_controller``: the controller ``reference`` is for (default:
+        ``controller``; another one is run through its own compiled evaluator)."""
         batch, labels = build_batch(params, scenarios)
         hold_s = {e: hold_seconds(e, scenarios.horizon_for(e), scenarios.Ts)
                   for e in scenarios.experiments}
@@ -239,7 +241,13 @@ class TuningProblem:
 
         stats0, f0 = stats_at(prob)
         stats, f_ref = stats0, f0
-        if reference is not None:
+        if reference is not None and reference_controller not in (None, controller):
+            # another controller's gains: the same batch and constraint structure, its own
+            # evaluator (the gains' pytree type differs)
+            ref_space = GainSpace.create(reference_controller, reference)
+            stats, f_ref = stats_at(dataclasses.replace(prob, controller=reference_controller,
+                                                        space=ref_space))
+        elif reference is not None:
             # the same compiled program: the untuned gains (base) are an argument, not static
             ref_base = type(space.base)(*(np.asarray(v, dtype=float) for v in reference))
             ref_space = dataclasses.replace(space, base=ref_base)

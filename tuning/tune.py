@@ -102,6 +102,9 @@ class TuneResult:
     #: the gains the gate and the relative limits compared with (``initial_gains`` unless
     #: ``ValidationConfig.reference_gains`` named others), resolved once by the run
     reference_gains: object = None
+    #: the controller ``reference_gains`` are for (another one than ``controller`` when the
+    #: machine runs another controller than the one tuned)
+    reference_controller: str = ""
     #: {name: g} of the start on the training batch (the same limits)
     initial_constraints: dict = field(default_factory=dict)
     #: training objective of the reference gains (the start's when no reference was given)
@@ -441,25 +444,39 @@ def _validation_kwargs(validation: ValidationConfig, weights, objective, sensor_
     return kw
 
 
+def gains_controller(gains, default: str) -> str:
+    """The controller a gains argument is for: a gains file's ``controller`` field (a file
+    without one, or a pytree: ``default``)."""
+    if isinstance(gains, (str, Path)):
+        doc = jsonfiles.read_json(Path(gains), "gains file")
+        name = doc.get("controller", default) if isinstance(doc, dict) else default
+        return name if isinstance(name, str) else default
+    return default
+
+
 def reference_gains(validation: ValidationConfig, controller: str, initial):
-    """(gains, description) the gate judges against: ``validation.reference_gains``, or
-    ``initial`` (the tuner's start) when that is None."""
+    """(gains, description, controller) the gate judges against: ``validation.reference_gains``
+    (for ``validation.reference_controller``, else the controller its file names, else
+    ``controller``), or ``initial`` (the tuner's start) when that is None."""
     if validation.reference_gains is None:
-        return initial, "the initial gains"
-    g, source = gains_files.resolve_gains(validation.reference_gains, controller)
-    return g, source
+        return initial, "the initial gains", controller
+    name = validation.reference_controller or gains_controller(validation.reference_gains,
+                                                               controller)
+    g, source = gains_files.resolve_gains(validation.reference_gains, name)
+    return g, source, name
 
 
 def validate_gains(controller: str, gains, initial_gains, params: PlantParams,
                    validation: ValidationConfig = ValidationConfig(),
                    weights: LossWeights = LossWeights(), objective: str = "mean",
                    sensor_params: SensorParams = SensorParams(), Ts: float = 1e-3,
-                   config: PlantConfig = TRUTH_CONFIG):
-    """The held-out gate of ``validation`` on ``gains`` against ``initial_gains``, on the
-    truth plant of ``config``."""
+                   config: PlantConfig = TRUTH_CONFIG, reference_controller: str | None = None):
+    """The held-out gate of ``validation`` on ``gains`` against ``initial_gains`` (gains of
+    ``reference_controller``, default ``controller``), on the truth plant of ``config``."""
     kw = _validation_kwargs(validation, weights, parse_objective(objective), sensor_params, Ts,
                             config)
-    return run_validation(controller, gains, initial_gains, params, **kw)
+    return run_validation(controller, gains, initial_gains, params,
+                          reference_controller=reference_controller, **kw)
 
 
 def run_tuning(controller: str = "arc1", params: PlantParams | str | Path | None = None,
@@ -529,12 +546,14 @@ def run_tuning(controller: str = "arc1", params: PlantParams | str | Path | None
 
     # the gate's reference gains (the start unless given); the search's relative limits
     # are taken from them too
-    reference, reference_source = reference_gains(validation, controller, space.base)
+    reference, reference_source, ref_controller = reference_gains(validation, controller,
+                                                                  space.base)
     ref_for_limits = None if validation.reference_gains is None else reference
     problem = TuningProblem.create(controller, params, space, scenarios, opt.weights,
                                    opt.objective, opt.limits, sensor_params, config,
                                    devices, block=None if opt.method == "adam" else opt.popsize,
-                                   reference=ref_for_limits)
+                                   reference=ref_for_limits,
+                                   reference_controller=ref_controller)
     m = problem.cset.size
 
     def step(theta, lam, mu):
@@ -622,7 +641,8 @@ def run_tuning(controller: str = "arc1", params: PlantParams | str | Path | None
         val = validation if validation.experiments is not None else \
             dataclasses.replace(validation, experiments=tuple(scenarios.experiments))
         report = validate_gains(controller, gains, reference, params, val, opt.weights,
-                                opt.objective, sensor_params, Ts, config)
+                                opt.objective, sensor_params, Ts, config,
+                                reference_controller=ref_controller)
     wall = time.perf_counter() - t_start
     provenance = {
         "params_file": params_file, "params_sha256": params_sha,
@@ -634,6 +654,7 @@ def run_tuning(controller: str = "arc1", params: PlantParams | str | Path | None
         "skipped_iterations": int(max([r.get("skipped", 0) for r in history] or [0])),
         "tuned": list(space.names), "initial_gains": init_source,
         "reference_gains": reference_source,
+        "reference_controller": ref_controller,
         "optimiser": opt.to_dict(), "loss_weights": opt.weights._asdict(),
         "constraints": {"limits": opt.limits.to_dict(), "values": g_final,
                         "max_violation": violation(list(g_final.values())),
@@ -652,6 +673,7 @@ def run_tuning(controller: str = "arc1", params: PlantParams | str | Path | None
                       final_loss=final_f, best_iteration=int(best_iter), validation=report,
                       provenance=provenance, settings=settings, method=opt.method,
                       constraints=g_final, wall_s=wall, reference_gains=reference,
+                      reference_controller=ref_controller,
                       initial_constraints={n: float(v) for n, v in
                                            zip(problem.cset.names, problem.initial_g)},
                       reference_loss=float(problem.reference_f),
@@ -782,7 +804,7 @@ def write_outputs(result: TuneResult, out_dir: str | Path, plot: bool = True) ->
     return paths
 
 
-__all__ = ["run_tuning", "tune", "validate_gains", "write_outputs", "history_csv", "summary_lines",
+__all__ = ["run_tuning", "tune", "validate_gains", "gains_controller", "write_outputs", "history_csv", "summary_lines",
            "TuneResult", "TuningError", "Checkpointer", "adam_search", "optimise",
            "CHECKPOINT_FILE", "ScenarioConfig", "OptimiserConfig", "CheckpointConfig",
            "ValidationConfig", "Limits"]

@@ -154,7 +154,8 @@ def validate(controller: str, tuned_gains, initial_gains, params: PlantParams | 
              weights: LossWeights = LossWeights(), objective=("mean", 1.0),
              sensor_params: SensorParams = SensorParams(),
              config: PlantConfig = TRUTH_CONFIG, Ts: float = 1e-3, *,
-             acceptance: AcceptanceSpec | str | Path | None = None) -> ValidationReport:
+             acceptance: AcceptanceSpec | str | Path | None = None,
+             reference_controller: str | None = None) -> ValidationReport:
     """Judge ``tuned_gains`` against ``initial_gains`` on held-out scenarios (see the module
     docstring).
 
@@ -165,6 +166,8 @@ def validate(controller: str, tuned_gains, initial_gains, params: PlantParams | 
     asks). The held-out objective is the tuning loss (``weights``, ``objective``) averaged
     over ``experiments`` (the tuner's); it must improve by the spec's margin.
     ``acceptance``: an :class:`AcceptanceSpec`, a spec file, or None for the bundled default.
+    ``reference_controller``: the controller ``initial_gains`` are for (default:
+    ``controller``): tuned ARC1-V gains can be judged against the ARC1 gains a machine runs.
     """
     params = params if params is not None else plant_files.load_params()
     spec = resolve_acceptance(acceptance)
@@ -180,7 +183,7 @@ def validate(controller: str, tuned_gains, initial_gains, params: PlantParams | 
               sensor_params=sensor_params, config=config, Ts=Ts)
     rows_t, rows_i = [], []
     tuned = evaluate(controller, tuned_gains, rows=rows_t, **kw)
-    initial = evaluate(controller, initial_gains, rows=rows_i, **kw)
+    initial = evaluate(reference_controller or controller, initial_gains, rows=rows_i, **kw)
     obj_exps = [e for e in experiments] or exps
     loss_t = float(np.mean([tuned[e]["loss"] for e in obj_exps]))
     loss_i = float(np.mean([initial[e]["loss"] for e in obj_exps]))
