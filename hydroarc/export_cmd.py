@@ -76,7 +76,8 @@ FOLDER_FORMATS = (C_CONTROLLER, ST)
 def _export_c_controller(args) -> int:
     """``--format c-controller`` / ``st``: the generated controller (C99, or IEC 61131-3
     Structured Text) into the folder --out, with its export_record.json."""
-    from hydroarc_jax.c_controller import write_c_controller, write_st_controller
+    from hydroarc_jax.c_controller import (UnsupportedPrimitive, write_c_controller,
+                                           write_st_controller)
 
     if args.out is None:
         raise InputError(f"{args.format} writes a folder: give --out DIR", field="--out")
@@ -89,8 +90,12 @@ def _export_c_controller(args) -> int:
               "validation_summary": summary, "tuning_provenance": inp.provenance,
               "validation": inp.validation}
     write = write_c_controller if args.format == C_CONTROLLER else write_st_controller
-    paths = write(args.out, inp.controller, inp.gains, inp.params, Ts=inp.Ts,
-                  provenance=provenance, record=record)
+    try:
+        paths = write(args.out, inp.controller, inp.gains, inp.params, Ts=inp.Ts,
+                      provenance=provenance, record=record)
+    except UnsupportedPrimitive as e:  # a law this language cannot express: nothing written
+        raise InputError(f"cannot export {inp.controller} as {args.format}: {e}",
+                         field="--format") from None
     print(f"wrote {', '.join(str(p) for p in paths)} ({inp.controller}, Ts = {inp.Ts:g} s)",
           file=sys.stderr)
     return 0

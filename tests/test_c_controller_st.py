@@ -368,3 +368,20 @@ def test_the_c_header_export_and_the_controller_share_one_schema(name):
         else:
             assert a[k] == b[k], k
     assert not any("MODEL_" in k or "FILTER_" in k for k in b)  # the old second scheme
+
+
+def test_an_operation_without_a_standard_st_function_is_refused():
+    """tanh has a C translation and no IEC 61131-3 standard function: the ST back end
+    refuses it (a law is never approximated), the C back end translates it."""
+    import jax.numpy as jnp
+
+    from hydroarc_jax.c_controller.jaxpr_to_c import C, ST, translate
+
+    cj = jax.make_jaxpr(lambda x: jnp.tanh(x) * 2.0)(0.5)
+    assert "HR_TANH(x)" in "\n".join(translate(cj, ["x"], C).lines())
+    with pytest.raises(UnsupportedPrimitive, match="tanh.*Structured Text"):
+        translate(cj, ["x"], ST)
+    body = translate(jax.make_jaxpr(lambda x: jnp.maximum(x, 0.0) / 3.0)(0.5), ["x"], ST)
+    code = [re.sub(r"\s*\(\*.*\*\)$", "", ln) for ln in body.lines()]
+    assert code == ["    t0 := SEL((x <> x) OR (x > LREAL#0.0), LREAL#0.0, x);",
+                    "    t1 := t0 / LREAL#3.0;"]  # max with XLA's NaN semantics
