@@ -344,7 +344,7 @@ def _macro_values(text):
     return out
 
 
-@pytest.mark.parametrize("name", ["arc1", "arc1v", "pid"])
+@pytest.mark.parametrize("name", ["arc1", pytest.param("arc1v", marks=pytest.mark.slow), "pid"])
 def test_the_c_header_export_and_the_controller_share_one_schema(name):
     """The same name is the same quantity in the c-header export and the generated
     controller's header: every shared macro has the same value, except the ZOH filter
