@@ -20,8 +20,10 @@ Prints the largest difference of the command (V) and of the position (m); exit 0
 are within the tolerances, 1 when either is above, 2 for bad input (not an export, no
 compiler, a compiler error). The JAX loop is written to DIR/verify_replay.csv (or --replay):
 t, x_des, x, v, p1, p2, u, one row per sample, where x, v, p1, p2 are the RAW READINGS the
-controller saw (noise included, not the true states) and u is the JAX command; the export's
-main.c replays it ('make replay && ./replay verify_replay.csv 1e-9')."""
+controller saw (noise included, not the true states) and u is the JAX command. The export's
+main.c replays it ('make replay && ./replay verify_replay.csv' prints the C's commands); replayed
+open loop, without the plant, rounding differences grow through the adaptation, so compare a
+replay with a tolerance over its first few hundred samples only (docs/deploy.md)."""
 
 EXAMPLE = """\
 examples:
