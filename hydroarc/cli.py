@@ -9,13 +9,15 @@ a command parses arguments, checks every input (files, flags, output paths: see
 
 One error policy, here at the boundary:
 
-- :class:`hydroarc_jax.errors.InputError` (bad input, found before any computation): one message
-  naming the file, line and field, exit code 2, nothing written;
+- :class:`hydroarc_jax.errors.InputError` (bad input, found before any computation): one
+  message naming the file, line and field, exit code 2, nothing written;
 - a run that fails (a divergence, a failed validation): the command writes its outputs, says
   where, and returns 1;
 - anything unexpected: one line (the exception's type and first line, and where the outputs
   are), exit code 1; the full traceback only with ``--debug`` (or ``HYDROARC_DEBUG=1``);
-- Ctrl-C: exit code 130.
+- Ctrl-C (exit code 130) and SIGTERM (143) alike: one line, the outputs kept as they are (a
+  tuning's checkpoint: ``--resume`` continues it), the manifest marks the run interrupted,
+  the folder lock is released.
 """
 
 from __future__ import annotations
@@ -181,6 +183,42 @@ def check_limits(args) -> None:
             input_limits.check_count(getattr(args, dest), flag, hi, reason=why)
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM (a service manager stopping the run, ``kill PID``), handled as Ctrl-C is."""
+
+
+def _raise_terminated(signum, frame):
+    raise Terminated()
+
+
+def _handle_sigterm():
+    """Turn SIGTERM into :class:`Terminated` while a command runs; returns the previous
+    handler (None where signals cannot be set: not the main thread)."""
+    import signal
+
+    try:
+        return signal.signal(signal.SIGTERM, _raise_terminated)
+    except ValueError:
+        return None
+
+
+def check_contradictions(argv) -> None:
+    """``--X`` and ``--no-X`` on one command line contradict each other (argparse would take
+    the last one, silently): InputError naming both."""
+    from hydroarc_jax.errors import InputError
+
+    flags = []
+    for a in argv:
+        if a == "--":
+            break
+        if a.startswith("--"):
+            flags.append(a.split("=", 1)[0])
+    for f in flags:
+        if f.startswith("--no-") and "--" + f[5:] in flags:
+            raise InputError(f"contradicts --{f[5:]} on the same command line: give one of "
+                             f"them", field=f)
+
+
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     parser = build_parser(_chosen_command(argv), lazy=True)
@@ -198,15 +236,24 @@ def main(argv=None) -> int:
     debug = bool(getattr(args, "debug", False)) or os.environ.get("HYDROARC_DEBUG", "") not in ("", "0")
     name = f"hydroarc {args.command}"
     rc, crashed = 1, False
+    previous = _handle_sigterm()
     try:
+        check_contradictions(argv)
         check_limits(args)
         rc = int(args.func(args) or 0)
     except InputError as e:
         print(f"{name}: error: {e}", file=sys.stderr)
         rc = 2
-    except KeyboardInterrupt:
-        print(f"{name}: interrupted", file=sys.stderr)
-        rc, crashed = 130, True
+    except KeyboardInterrupt as e:
+        # the outputs stay as they are (the checkpoint of a tuning: --resume continues it),
+        # the manifest records the run as interrupted, the lock is released (finish)
+        terminated = isinstance(e, Terminated)
+        where = outputs.active_folders()
+        again = (f"; outputs in {', '.join(map(str, where))} are incomplete (tune: --resume "
+                 f"continues from the last checkpoint)") if where else ""
+        print(f"{name}: {'terminated (SIGTERM)' if terminated else 'interrupted'}{again}",
+              file=sys.stderr)
+        rc, crashed = (143 if terminated else 130), True
     except BrokenPipeError:  # stdout closed early (| head): nothing to report on it
         rc, crashed = 1, True
         try:
@@ -225,6 +272,10 @@ def main(argv=None) -> int:
     finally:
         for path in outputs.finish(rc, crashed):
             print(f"{name}: removed stale {path} (not written by this run)", file=sys.stderr)
+        if previous is not None:
+            import signal
+
+            signal.signal(signal.SIGTERM, previous)
     return rc
 
 

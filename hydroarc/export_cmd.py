@@ -82,6 +82,8 @@ def _export_c_controller(args) -> int:
     if args.out is None:
         raise InputError(f"{args.format} writes a folder: give --out DIR", field="--out")
     inp = ex.load_for_export(args.gains, args.params, args.ts, args.force)
+    ex.check_c_float_range(ex.export_entries(inp.controller, inp.gains, inp.params, Ts=inp.Ts,
+                                             validated=inp.validated, force=True))
     forced = bool(inp.force and not inp.validated)
     summary = ex.validation_summary(inp.validation) if inp.validation is not None else {}
     provenance = {**inp.source, "validated": inp.validated, "forced": forced,

@@ -9,6 +9,7 @@ import os
 import sys
 from pathlib import Path
 
+from hydroarc_jax import input_limits
 from hydroarc_jax.errors import InputError
 
 from . import options, outputs
@@ -37,7 +38,10 @@ the header (e.g. '# payload_kg: 45'). See docs/identification.md."""
 
 def _speeds(text):
     try:
-        vals = tuple(float(s) for s in text.split(",") if s.strip())
+        vals = tuple(input_limits.check_distinct(
+            [float(s) for s in input_limits.list_items(text, "--speeds")], "--speeds"))
+    except InputError as e:
+        raise argparse.ArgumentTypeError(e.message) from None
     except ValueError:
         raise argparse.ArgumentTypeError(f"{text!r} is not a comma-separated list of speeds") from None
     if not vals or any(not 0.0 < v <= 1.0 for v in vals):
@@ -57,7 +61,7 @@ def synth_main(args) -> int:
         input_limits.check_payloads([args.payload], allow_outside=True, field="--payload")
         truth = truth._replace(payload_kg=args.payload)
     outputs.claim("hydroarc synth-logs", out, inputs=(args.params,), files=("truth.json",),
-                  patterns=SYNTH_PATTERNS, lock=False)
+                  lock=False)
     print(f"hydroarc synth-logs: simulating {2 * len(args.speeds or DEFAULT_SPEEDS)} closed-loop "
           f"runs ({args.controller}) ...", file=sys.stderr)
     logs = synth_logs(out, seed=args.seed, truth=truth, speeds=args.speeds or DEFAULT_SPEEDS,
@@ -65,10 +69,6 @@ def synth_main(args) -> int:
     print(f"wrote {len(logs)} logs and truth.json to {out}")
     return 0
 
-
-#: Own file names of synth-logs and of the identification report that a rerun may remove.
-SYNTH_PATTERNS = ("ext_v*mmps.csv", "ret_v*mmps.csv")
-REPORT_PATTERNS = ("fit_*.png", "validation_*.png")
 
 
 def _load_options(args):
@@ -89,10 +89,12 @@ def _load_options(args):
 def _name_values(items, flag: str, valid) -> dict:
     """['kq1=1e-9,Ctm=2e-13', 'vs=0.003'] -> {name: float > 0}, names from ``valid``."""
     out = {}
-    for item in [t.strip() for text in items for t in text.split(",") if t.strip()]:
+    for item in [t for text in items for t in input_limits.list_items(text, flag)]:
         if "=" not in item:
             raise InputError(f"expected NAME=STD items, got {item!r}", field=flag)
         k, v = (x.strip() for x in item.split("=", 1))
+        if k in out:
+            raise InputError(f"{k!r} is given twice; give each name once", field=flag)
         if k not in valid:
             raise InputError(f"unknown parameter {k!r}; valid: {', '.join(valid)}", field=flag)
         try:
@@ -138,7 +140,7 @@ def identify_config(args):
         leakage_search = False
     carry = ()
     if args.carry_priors is not None and args.carry_priors.strip().lower() not in ("none", ""):
-        carry = tuple(n.strip() for n in args.carry_priors.split(",") if n.strip())
+        carry = tuple(input_limits.list_items(args.carry_priors, "--carry-priors"))
         bad = [n for n in carry if n not in fittable]
         if bad:
             raise InputError(f"unknown parameter(s) {bad}; valid: {', '.join(fittable)}",
@@ -183,8 +185,7 @@ def identify_main(args) -> int:
                          field="--report")
     outputs.lock_file_output("hydroarc identify", out, inputs=inputs)
     if args.report is not None:
-        outputs.claim("hydroarc identify", args.report, inputs=inputs, patterns=REPORT_PATTERNS,
-                      flag="--report")
+        outputs.claim("hydroarc identify", args.report, inputs=inputs, flag="--report")
     bar = None
 
     def progress(it, cost, lam):

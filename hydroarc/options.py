@@ -103,14 +103,16 @@ def add_allow_payload(p):
 
 
 def parse_floats(text: str, flag: str) -> list:
-    """'1,2.5,3' -> [1.0, 2.5, 3.0]; InputError naming the flag if not finite numbers."""
+    """'1,2.5,3' -> [1.0, 2.5, 3.0]; InputError naming the flag if not finite numbers, for an
+    empty item or a value given twice."""
+    items = input_limits.list_items(text, flag)
     try:
-        vals = [float(v) for v in str(text).split(",") if v.strip() != ""]
+        vals = [float(v) for v in items]
     except ValueError:
         raise InputError(f"expected comma-separated numbers, got {text!r}", field=flag) from None
-    if not vals or not all(math.isfinite(v) for v in vals):
+    if not all(math.isfinite(v) for v in vals):
         raise InputError(f"expected finite comma-separated numbers, got {text!r}", field=flag)
-    return vals
+    return input_limits.check_distinct(vals, flag)
 
 
 def parse_payloads(text: str, allow_outside: bool, flag: str = "--payloads-kg",
@@ -128,9 +130,9 @@ def parse_payloads(text: str, allow_outside: bool, flag: str = "--payloads-kg",
 
 
 def parse_names(text: str, valid, flag: str) -> list:
-    names = [v.strip() for v in str(text).split(",") if v.strip()]
+    names = input_limits.list_items(text, flag)
     bad = [n for n in names if n not in valid]
-    if not names or bad:
+    if bad:
         raise InputError(f"unknown name(s) {bad or [text]}; valid: {', '.join(valid)}",
                          field=flag)
     return names

@@ -14,8 +14,9 @@ time; the lock of a dead process is taken over), and remembers what the folder h
 command ends, :func:`finish` (called by :func:`hydroarc.cli.main`) writes the folder's
 manifest, ``hydroarc-manifest.json``, listing the files this run wrote (size, sha256), and
 removes this command's stale files: files an earlier run of the same command listed in the
-manifest, or that match the command's own output names (``heatmap_*.png`` ...), which this run
-did not write again. A run that exits 2 leaves nothing: files it created and the folder, if it
+manifest and this run did not write again. The manifest is the only list of what a rerun may
+remove: a file it does not list (the user's ``fit_my_overview.png`` beside the figures) is
+never deleted, whatever its name. A run that exits 2 leaves nothing: files it created and the folder, if it
 created it, are removed again. A run that crashes keeps the earlier files and records itself as
 incomplete.
 """
@@ -24,7 +25,6 @@ from __future__ import annotations
 
 import datetime as _dt
 import errno
-import fnmatch
 import json
 import os
 import socket
@@ -54,6 +54,22 @@ def _as_path(path, flag) -> Path:
     if "\x00" in text:
         raise InputError("a path with a NUL character", field=flag)
     return Path(text)
+
+
+#: Folders of the operating system: an output is never written into one (``--out /``,
+#: ``--out /etc``), nor anywhere under those of :data:`_SYSTEM_TREES`.
+_SYSTEM_FOLDERS = ("/", "/bin", "/boot", "/dev", "/etc", "/lib", "/lib32", "/lib64", "/proc",
+                   "/run", "/sbin", "/sys", "/usr", "/var")
+_SYSTEM_TREES = ("/bin", "/boot", "/dev", "/etc", "/lib", "/lib32", "/lib64", "/proc", "/sbin",
+                 "/sys", "/usr")
+
+
+def _check_not_system(folder: Path, target: Path, flag) -> None:
+    """InputError when ``folder`` (where an output would be written) is a system folder."""
+    real = os.path.realpath(folder)
+    if real in _SYSTEM_FOLDERS or any(real.startswith(t + "/") for t in _SYSTEM_TREES):
+        raise InputError(f"would write into the system folder {real}: choose a folder of "
+                         f"your own", target, flag)
 
 
 def _stat(path: Path, flag):
@@ -139,6 +155,7 @@ def check_file(path, inputs=(), flag: str = "--out") -> Path:
     real = Path(os.path.realpath(path))
     folder = _existing_ancestor(real.parent, flag)
     _check_writable(folder, path, flag)
+    _check_not_system(real.parent, path, flag)
     _check_not_input(path, inputs, flag)
     return path
 
@@ -153,6 +170,7 @@ def check_folder(path, inputs=(), files=(), flag: str = "--out") -> Path:
         raise InputError("exists and is not a folder", path, flag)
     folder = _existing_ancestor(path, flag)
     _check_writable(folder, path, flag)
+    _check_not_system(path, path, flag)
     for name in files:
         target = path / name
         tst = _stat(target, flag) if st is not None else None
@@ -322,13 +340,13 @@ class Claim:
     command: str
     folder: Path
     inputs: tuple = ()
-    patterns: tuple = ()
     manifest: bool = True
     lock: FolderLock | None = None
     before: dict | None = field(default_factory=dict)
     created: list = field(default_factory=list)
     started: str = field(default_factory=_now)
     only: tuple | None = None  # a file output: just these names of the folder
+    keep: tuple = ()  # names (relative to the folder) a rerun never removes as stale
 
     def written(self) -> list:
         """Files under the folder that this run created or replaced."""
@@ -369,11 +387,11 @@ class Claim:
             for rel in now:
                 if rel in written:
                     continue
-                base = rel.rsplit("/", 1)[-1]
-                if rel in listed or any(fnmatch.fnmatch(rel, pat) or fnmatch.fnmatch(base, pat)
-                                        for pat in self.patterns):
+                # the manifest is the only list of what a rerun may remove: a file it does
+                # not list was not written by this command (the user's, another tool's)
+                if rel in listed:
                     stale.add(rel)
-            stale = {s for s in stale if not self._protected(s)}
+            stale = {s for s in stale if not self._protected(s) and s not in self.keep}
             if not crashed:
                 for rel in sorted(stale):
                     try:
@@ -392,6 +410,8 @@ class Claim:
             entry = {"command": self.command, "argv": list(RUN_ARGV), "started": self.started,
                      "finished": _now(), "exit_code": int(rc), "complete": not crashed,
                      "files": files}
+            if rc in (130, 143):  # SIGINT, SIGTERM
+                entry["interrupted"] = "SIGTERM" if rc == 143 else "SIGINT"
             if crashed:
                 entry["files"] += [f for f in previous.get("files", []) if isinstance(f, dict)
                                    and f.get("path") not in written and f.get("path") in now]
@@ -421,15 +441,16 @@ _ACTIVE: list = []
 RUN_ARGV: list = []
 
 
-def claim(command: str, folder, inputs=(), files=(), patterns=(), lock: bool = True,
+def claim(command: str, folder, inputs=(), files=(), lock: bool = True, keep=(),
           manifest: bool = True, flag: str = "--out") -> Claim:
     """Preflight ``folder`` (:func:`check_folder`), create it, lock it (``lock``) and
     snapshot it; :func:`finish` closes the claim when the command ends. Call it after every
     other input check and before any computation. ``command`` is e.g. ``"hydroarc tune"``;
-    ``patterns`` are the command's own file names (globs) that a rerun may remove as stale."""
+    A rerun removes the files the previous run of ``command`` listed in the folder's manifest
+    and did not write again, nothing else."""
     folder = check_folder(folder, inputs, files, flag)
     created = _make_folder(Path(os.path.abspath(folder)), folder, flag)
-    c = Claim(command, folder, tuple(inputs), tuple(patterns), manifest, created=created)
+    c = Claim(command, folder, tuple(inputs), manifest, created=created, keep=tuple(keep))
     try:
         if lock:
             c.lock = FolderLock(folder, command, flag=flag).acquire()
@@ -467,7 +488,7 @@ def lock_file_output(command: str, path, inputs=(), flag: str = "--out") -> Clai
     folder = Path(os.path.realpath(path)).parent
     created = _make_folder(folder, path, flag)
     name = Path(os.path.realpath(path)).name
-    c = Claim(command, folder, tuple(inputs), (), manifest=False,
+    c = Claim(command, folder, tuple(inputs), manifest=False,
               created=created, only=(name,))
     try:
         c.lock = FolderLock(folder, command, name=f".{name}.hydroarc.lock",
@@ -509,26 +530,24 @@ def check_input_names(paths, flag: str) -> None:
 
 #: hydroarc tune's files (tuning.tune.write_outputs, the checkpoint, the Pareto front).
 TUNE_FILES = ("gains.json", "history.csv", "validation.json", "tuning.png", "checkpoint.json")
-TUNE_PATTERNS = ("tuning.png", "pareto.*", "points/*/gains.json", "points/*/validation.json")
 #: hydroarc pipeline's files (hydroarc.pipeline: one sub-folder per stage).
 PIPELINE_FILES = ("report.md", "identify/params.json", "tune/gains.json", "pipeline.toml")
-PIPELINE_PATTERNS = ("compare_*.png", "identify/fit_*.png", "identify/validation_*.png",
-                     "export/gains.*", "tune/tuning.png", "export/c_controller/*",
-                     "inputs/*.json")
 
 
 def claim_tune(out, args) -> Claim:
     """``hydroarc tune``: preflight, lock and manifest of ``--out`` (call after the other input
     checks, before any computation)."""
     inputs = tuple(getattr(args, a, None) for a in ("params", "init", "reference", "accept"))
-    return claim("hydroarc tune", out, inputs=inputs, files=TUNE_FILES, patterns=TUNE_PATTERNS)
+    # a resumed run reads its checkpoint and may rewrite it: never stale (a run that had
+    # nothing left to do would otherwise delete it, and the next --resume would fail)
+    keep = ("checkpoint.json",) if getattr(args, "resume", False) else ()
+    return claim("hydroarc tune", out, inputs=inputs, files=TUNE_FILES, keep=keep)
 
 
 def claim_pipeline(out, args) -> Claim:
     """``hydroarc pipeline``: preflight, lock and manifest of ``--out`` (same contract)."""
     inputs = tuple(getattr(args, "logs", None) or ())
-    return claim("hydroarc pipeline", out, inputs=inputs, files=PIPELINE_FILES,
-                 patterns=PIPELINE_PATTERNS)
+    return claim("hydroarc pipeline", out, inputs=inputs, files=PIPELINE_FILES)
 
 
 def diverged_exit(prog: str, validation, where) -> int:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 
+from hydroarc_jax import input_limits
 from hydroarc_jax.errors import InputError
 
 from . import options, outputs
@@ -96,10 +97,7 @@ def register(sub):
 def _names(text, flag):
     if text is None:
         return None
-    names = tuple(x.strip() for x in text.split(",") if x.strip())
-    if not names:
-        raise InputError("no names given", field=flag)
-    return names
+    return tuple(input_limits.list_items(text, flag))
 
 
 def config_from_args(args):

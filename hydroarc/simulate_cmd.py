@@ -73,10 +73,9 @@ def register(sub):
     c.set_defaults(func=cmd_compare)
 
 
-#: The files of each command (preflight, manifest) and its own file names a rerun may remove.
+#: The files of each command (preflight).
 SIMULATE_FILES = ("summary.json", "rollout.csv", "tracking.png")
 COMPARE_FILES = ("comparison.json", "comparison.md")
-COMPARE_PATTERNS = tuple(f"{e}_*kg.png" for e in EXPERIMENT_NAMES)
 
 
 def _payload(args, params, prog: str) -> float:
@@ -139,6 +138,9 @@ def cmd_simulate(args) -> int:
     config = _plant_config(args, prog)
     payload = _payload(args, params, prog)
     gains = gains_files.load_gains(args.gains, args.controller)[1] if args.gains else None
+    note = gains_files.controller_note(args.gains, args.controller)
+    if note:
+        print(f"{prog}: note: {note}", file=sys.stderr)
     outputs.claim(prog, args.out, inputs=(args.params, args.gains), files=SIMULATE_FILES,
                   lock=False)
     from hydroarc_jax.plots import save_figure, series_to_csv, tracking_figure
@@ -194,7 +196,7 @@ def cmd_compare(args) -> int:
         gains["pid"] = gains_files.load_gains(args.pid_gains, "pid")[1]
     outputs.claim(prog, args.out,
                   inputs=(args.params, args.arc_gains, args.arc1v_gains, args.pid_gains),
-                  files=COMPARE_FILES, patterns=COMPARE_PATTERNS, lock=False)
+                  files=COMPARE_FILES, lock=False)
     from tqdm import tqdm
 
     from hydroarc_jax.compare import comparison_markdown, run_comparison

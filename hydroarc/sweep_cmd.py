@@ -104,8 +104,8 @@ def _parse(args):
     sw.check_grid(ctrl, grid, fixed)
     payloads = options.parse_payloads(args.payloads_kg, args.allow_payload_outside,
                                       prog="hydroarc sweep")
-    experiments = sw.check_experiments([e.strip() for e in args.experiments.split(",")
-                                        if e.strip()])
+    experiments = sw.check_experiments(input_limits.list_items(args.experiments,
+                                                               "--experiments"))
     sw.check_rank_by(args.rank_by, experiments)
     input_limits.check_count(args.seeds, "--seeds", input_limits.MAX_SEEDS,
                              reason="noise seeds per scenario")
@@ -120,13 +120,15 @@ def _parse(args):
                              reason="rollouts: points x payloads x experiments x seeds")
     params = plant_files.load_params(args.params)
     base = gains_files.load_gains(args.gains, ctrl)[1] if args.gains else None
+    note = gains_files.controller_note(args.gains, ctrl)
+    if note:
+        print(f"hydroarc sweep: note: {note}", file=sys.stderr)
     out = outputs.check_folder(args.out, inputs=(args.params, args.gains), files=SWEEP_FILES)
     return grid, fixed, payloads, experiments, params, base, out
 
 
-#: The files of a sweep (preflight) and its own file names a rerun may remove as stale.
+#: The files of a sweep (preflight).
 SWEEP_FILES = ("sweep.csv", "sweep.json", "best_gains.json")
-SWEEP_PATTERNS = ("heatmap_*.png", "sweep_*.png")
 
 
 def _check_count_text(text: str) -> None:
@@ -163,7 +165,7 @@ def cmd_sweep(args) -> int:
         dist.initialize(dist.config_from_args(args))
     if not args.distributed or dist.is_main_process():  # the process that writes
         outputs.claim("hydroarc sweep", out, inputs=(args.params, args.gains),
-                      files=SWEEP_FILES, patterns=SWEEP_PATTERNS)
+                      files=SWEEP_FILES)
     n = 1
     for a in grid.values():
         n *= len(a)

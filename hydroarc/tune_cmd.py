@@ -5,9 +5,11 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
 from pathlib import Path
 
+from hydroarc_jax import input_limits
 from hydroarc_jax.errors import InputError
 from hydroarc_jax.experiments import EXPERIMENT_NAMES
 from hydroarc_jax.params import perturbable_fields
@@ -56,10 +58,12 @@ LIMIT_FIELDS = {"hold_u_std": "hold_u_std_V", "hold_p1_pp": "hold_p1_pp_MPa",
 def _pairs(text: str, flag: str) -> dict:
     """'a=1:2,b=3:4' or 'a=0.2,b=0.05' -> {name: value string}."""
     out = {}
-    for item in [t.strip() for t in text.split(",") if t.strip()]:
+    for item in input_limits.list_items(text, flag):
         if "=" not in item:
             raise InputError(f"expected NAME=VALUE items, got {item!r}", field=flag)
         k, v = item.split("=", 1)
+        if k.strip() in out:
+            raise InputError(f"{k.strip()!r} is given twice; give each name once", field=flag)
         out[k.strip()] = v.strip()
     if not out:
         raise InputError("empty", field=flag)
@@ -142,6 +146,14 @@ def _sweep(text: str) -> tuple:
     return (kind, tuple(values))
 
 
+def available_cores() -> int:
+    """The CPU cores this process may run on (its affinity where the system tells it)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
+
+
 def configure_devices(n: int | None) -> int:
     """One CPU device per core (or ``n``) before JAX starts; if JAX is already running (a
     call from Python), keep its devices (with a warning when ``n`` asked for others)."""
@@ -216,10 +228,20 @@ def run(args) -> int:
     if args.heldout_duration is not None and not (math.isfinite(args.heldout_duration)
                                                   and args.heldout_duration > 0):
         raise InputError(f"must be > 0, got {args.heldout_duration}", field="--heldout-duration")
-    if args.devices is not None and args.devices < 1:
-        raise InputError(f"must be >= 1, got {args.devices}", field="--devices")
+    if args.devices is not None:
+        cores = available_cores()
+        if not 1 <= args.devices <= cores:
+            raise InputError(f"must be 1 .. {cores} (the CPU cores this process may use: more "
+                             f"devices than cores only splits the same cores), got "
+                             f"{args.devices}", field="--devices")
     perturbation = _perturbation(args.perturb)
     sweep = _sweep(args.pareto) if args.pareto is not None else None
+    if sweep is not None and args.method not in (None, "cma"):
+        raise InputError(f"--pareto runs CMA-ES searches only; it cannot be combined with "
+                         f"--method {args.method} (leave --method out, or give cma)",
+                         field="--method")
+    if args.method is None:
+        args.method = "cma" if sweep is not None else DEFAULT_METHOD
     if args.pick is not None:
         from tuning.pareto import check_rule
 
@@ -244,7 +266,10 @@ def run(args) -> int:
             print(f"hydroarc tune: warning: {w}", file=sys.stderr)
         plant_files.model_block(args.params)  # the valve order etc. the truth plant is built with
     if args.init is not None:
-        gains_files.load_gains(args.init, controller)
+        gains_files.load_gains(args.init, controller)  # InputError naming file and field
+        note = gains_files.controller_note(args.init, controller)
+        if note:
+            print(f"hydroarc tune: note: --init {note}", file=sys.stderr)
     if args.reference is not None:
         from tuning.tune import gains_controller
 
@@ -382,10 +407,11 @@ def register(sub) -> None:
                    "judges against (chatter, saturation and error relative to them; the "
                    "required improvement): the gains the machine runs today (default: the "
                    "starting gains)")
-    p.add_argument("--method", choices=METHODS, default=DEFAULT_METHOD,
+    p.add_argument("--method", choices=METHODS, default=None,
                    help="cma: pycma CMA-ES (population as one sharded batch); adam: gradient "
                    "with an augmented Lagrangian; hybrid: CMA-ES then Adam polishing "
-                   "(default %(default)s: the benchmark's winner, see docs/tuning.md)")
+                   f"(default {DEFAULT_METHOD}: the benchmark's winner, see docs/tuning.md; "
+                   "--pareto: cma, the only method it runs)")
     options.add_payloads(p, DEFAULT_TRAIN_PAYLOADS_KG, "tuning payloads, kg")
     p.add_argument("--experiments", default=",".join(DEFAULT_TRAIN_EXPERIMENTS),
                    help=f"comma list of {', '.join(EXPERIMENT_NAMES)}, FILE.json:NAME (your "

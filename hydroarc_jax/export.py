@@ -448,6 +448,34 @@ def _axis_entries(params: PlantParams, E) -> list:
     return out
 
 
+#: The largest magnitude and the smallest non-zero one a C ``float`` holds: the generated
+#: controller's Makefile offers a float build (``-Werror=overflow``), and a value outside
+#: would not compile there, or would silently become inf or 0 on a float target.
+FLOAT_MAX = 3.4028234663852886e38
+FLOAT_TRUE_MIN = 2.0 ** -149
+
+
+def check_c_float_range(entries) -> None:
+    """Refuse (:class:`InputError` naming the entry) a number of ``entries`` that a C float
+    cannot hold: the C formats are compiled for float targets too."""
+    def bad(v):
+        return isinstance(v, float) and math.isfinite(v) and (
+            abs(v) > FLOAT_MAX or 0.0 < abs(v) < FLOAT_TRUE_MIN / 2)
+
+    for e in entries:
+        if e.section in ("provenance", "validation"):
+            continue
+        flat = e.value if isinstance(e.value, list) else [e.value]
+        flat = [x for row in flat for x in (row if isinstance(row, list) else [row])]
+        for v in flat:
+            if bad(v):
+                raise InputError(f"{v!r} does not fit a C float (|v| <= {FLOAT_MAX:.8g}, "
+                                 f"and not below {FLOAT_TRUE_MIN / 2:.3g} unless 0): the C "
+                                 f"exports build for float targets too (the generated "
+                                 f"Makefile's float build, -Werror=overflow), where it would "
+                                 f"not compile or become inf or 0", field=f"{e.section}.{e.name}")
+
+
 # -- rendering ---------------------------------------------------------------------------
 
 def _num(v: float) -> str:
@@ -758,6 +786,8 @@ def export_gains(gains_path, fmt: str, out=None, params_path=None, Ts: float | N
         raise InputError(f"unknown format {fmt!r}; valid: {', '.join(FORMATS)}",
                          field="--format")
     entries = build_export(gains_path, params_path, Ts, force)
+    if fmt == "c-header":
+        check_c_float_range(entries)
     text = render(entries, fmt)
     if out is not None:
         out = Path(out)

@@ -20,7 +20,7 @@ import numpy as np
 from . import input_limits as limits
 from .controllers.registry import ARC_VECTOR_FIELDS, CONTROLLER_NAMES, CONTROLLERS, gain_specs
 from .errors import InputError, check_in_range, finite_number
-from .jsonfiles import data_path, dumps, read_json, write_atomic
+from .jsonfiles import check_format, data_path, dumps, read_json, write_atomic
 from .params import N_THETA
 
 GAINS_FORMAT = "hydroarc.gains"
@@ -89,7 +89,12 @@ def load_gains(path=None, controller: str = "arc1"):
     bundled default for ``controller`` (the paper's ARC set, the classical PID set)."""
     path = Path(path) if path is not None else data_path(DEFAULT_GAINS_FILES[controller])
     doc = read_json(path)
-    name = doc.get("controller", controller)
+    check_format(doc, path, GAINS_FORMAT)
+    if "controller" not in doc:
+        raise InputError(f"missing: name the controller these gains are for "
+                         f"({', '.join(CONTROLLER_NAMES)}); gains are not taken for one "
+                         f"silently", path, "controller")
+    name = doc["controller"]
     if name not in CONTROLLER_NAMES:
         raise InputError(f"unknown controller {name!r}; valid: {', '.join(CONTROLLER_NAMES)}",
                          path, "controller")
@@ -98,6 +103,19 @@ def load_gains(path=None, controller: str = "arc1"):
     if "gains" not in doc or not isinstance(doc["gains"], dict):
         raise InputError("missing the 'gains' object", path, "gains")
     return name, gains_from_dict(controller, doc["gains"], path), doc
+
+
+def controller_note(path, controller: str) -> str | None:
+    """A note when the gains file ``path`` was written for another controller than the one
+    it is run as (``arc1`` gains run as ``arc2``: the same fields, another law), else
+    None. Reads only the file's ``controller`` field (:func:`load_gains` checks the rest)."""
+    if path is None:
+        return None
+    name = read_json(path).get("controller")
+    if isinstance(name, str) and name != controller:
+        return (f"{path}: the gains were written for {name!r} and run as {controller!r} "
+                f"(the same gain fields, another control law)")
+    return None
 
 
 def gains_document(controller: str, gains, **extra) -> dict:

@@ -140,6 +140,8 @@ def check_payloads(values, allow_outside: bool = False, field: str = "--payloads
     vals = [float(v) for v in values]
     if not vals:
         raise InputError("no payloads given", field=field)
+    # a repeated payload would weigh its scenarios twice in every mean, silently
+    check_distinct([v for v in vals if math.isfinite(v)], field, " kg")
     lo, hi = PAYLOAD_RANGE_KG
     hard_lo, hard_hi = PAYLOAD_HARD_RANGE_KG
     for v in vals:
@@ -164,6 +166,35 @@ def payloads_outside_rating(values) -> list:
 
 
 # -- checks of flags against these limits, before any computation ------------------------
+
+def list_items(text, field: str) -> list:
+    """The items of a comma-separated flag value (``"fast-p2p,sine"``), stripped. An empty
+    item (``0,,45``, a trailing comma) or one given twice (``0,0,0,45``: a repeated payload
+    would weigh its scenarios twice, silently) is an :class:`InputError` naming the flag."""
+    items = [t.strip() for t in str(text).split(",")]
+    if not any(items):
+        raise InputError("nothing given", field=field)
+    if "" in items:
+        raise InputError(f"an empty item in {shown(text)} (two commas, or one at an end)",
+                         field=field)
+    seen = set()
+    for t in items:
+        if t in seen:
+            raise InputError(f"{t!r} is given {items.count(t)} times in {shown(text)}; give "
+                             f"each item once", field=field)
+        seen.add(t)
+    return items
+
+
+def check_distinct(values, field: str, unit: str = "") -> list:
+    """``values`` (numbers) with none given twice (``0, 0.0``), else :class:`InputError`."""
+    vals = [float(v) for v in values]
+    for i, v in enumerate(vals):
+        if v in vals[:i]:
+            raise InputError(f"{v:g}{unit} is given {vals.count(v)} times; give each value "
+                             f"once", field=field)
+    return vals
+
 
 def check_duration(value, field: str = "--duration", allow_none: bool = True):
     """A simulated duration in s within :data:`MIN_DURATION_S` ..

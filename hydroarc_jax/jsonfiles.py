@@ -196,6 +196,26 @@ def read_json(path, what: str = "JSON file") -> dict:
     return doc
 
 
+def check_format(doc: dict, path, fmt: str, known_version: int = 1) -> None:
+    """The ``format`` and ``version`` of a file this package writes: a file of another format
+    (a parameter file given as gains) or of a version newer than this package reads is an
+    :class:`InputError` naming the field and the version; a hand-written file without them
+    passes."""
+    if "format" in doc and doc["format"] != fmt:
+        got = doc["format"]
+        raise InputError(f"is a {got!r} file, not a {fmt!r} file" if isinstance(got, str)
+                         else f"expected {fmt!r}, got {got!r}", path, "format")
+    if "version" in doc:
+        v = doc["version"]
+        if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+            raise InputError(f"expected a version number (an integer >= 1), got {v!r}", path,
+                             "version")
+        if v > known_version:
+            raise InputError(f"version {v} of {fmt!r} is newer than this package reads "
+                             f"(version {known_version}): upgrade hydroarc_jax to read it",
+                             path, "version")
+
+
 def _depth(doc) -> int:
     """Nesting depth of a decoded JSON value (iterative: no recursion limit)."""
     deepest, todo = 0, [(doc, 0)]

@@ -25,7 +25,7 @@ import numpy as np
 from . import input_limits as limits
 from .axis import AXIS_KINDS, G_STANDARD, SWING_ARM, Axis, Gravity
 from .errors import InputError, check_in_range, finite_number, shown
-from .jsonfiles import data_path, dumps, read_json, sha256_bytes, write_atomic
+from .jsonfiles import check_format, data_path, dumps, read_json, sha256_bytes, write_atomic
 from .params import NONNEGATIVE_FIELDS, NUMERIC_FIELDS, POSITIVE_FIELDS, PlantParams
 
 PARAMS_FORMAT = "hydroarc.plant_params"
@@ -215,6 +215,7 @@ def load_params(path=None) -> PlantParams:
     """Load a plant parameter file; ``None`` loads the bundled defaults (the paper's plant)."""
     path = Path(path) if path is not None else data_path(DEFAULT_PARAMS_FILE)
     doc = read_json(path)
+    check_format(doc, path, PARAMS_FORMAT)
     if "params" not in doc or not isinstance(doc["params"], dict):
         raise InputError("missing the 'params' object", path, "params")
     values = {k: v for k, v in doc["params"].items() if not k.startswith("_")}  # "_doc": help

@@ -125,3 +125,23 @@ def test_the_export_structure_defaults_are_the_plant_config_defaults():
     c = PlantConfig()
     assert plant_files.MODEL_DEFAULTS == {"valve_order": c.valve_order,
                                           "n_substeps": c.n_substeps}
+
+
+@pytest.mark.parametrize("fmt", ["c-header", "c-controller"])
+def test_the_c_formats_refuse_values_a_float_cannot_hold(tmp_path, capsys, fmt):
+    path = tmp_path / "g.json"
+    for kp, field in ((1e308, "gains.kp"), (1e39, "gains.kp")):
+        gains_files.save_gains(path, "arc1", TUNED._replace(kp=kp))
+        out = tmp_path / "x"
+        assert _export(path, fmt, out, "--force") == 2
+        err = capsys.readouterr().err
+        assert "does not fit a C float" in err and field in err and not out.exists()
+    tiny = TUNED._replace(gamma=(0.01, 1e-50, 0.0, 0.0, 0.0, 0.0))
+    gains_files.save_gains(path, "arc1", tiny)
+    assert _export(path, fmt, tmp_path / "y", "--force") == 2
+    assert "adaptation.gamma" in capsys.readouterr().err
+    # the largest float itself passes; the text formats are for double targets
+    gains_files.save_gains(path, "arc1", TUNED._replace(kp=3.4e38))
+    assert _export(path, fmt, tmp_path / "z", "--force") == 0
+    gains_files.save_gains(path, "arc1", TUNED._replace(kp=1e308))
+    assert _export(path, "json", tmp_path / "w.json", "--force") == 0

@@ -313,3 +313,79 @@ def test_a_nul_in_an_input_file_name_is_exit_2(tmp_path):
                  ["tune", "--init", bad, "--out", tmp_path / "t"]):
         rc, _, err = check_guarantees(argv, tmp_path)
         assert rc == 2 and "NUL character" in err, (argv, err)
+
+
+# -- one validation of every input: versions, controllers, list flags, contradictions ----------
+
+def test_the_acceptance_spec_has_the_cli_payload_limits(tmp_path):
+    from tuning.acceptance import AcceptanceSpec
+
+    doc = json.loads(data_path("acceptance.json").read_text())
+    for payloads, needle in (([0, 4000], "outside 0..450 kg"), ([0, 0, 45], "given 2 times")):
+        doc["scenarios"]["payloads_kg"] = payloads
+        path = tmp_path / "spec.json"
+        path.write_text(json.dumps(doc))
+        e = _error(AcceptanceSpec.load, path)
+        assert e.field == "scenarios.payloads_kg" and needle in str(e) and e.path == path
+
+
+@pytest.mark.parametrize("kind", ["params", "gains"])
+def test_files_of_a_newer_version_or_another_format_are_refused(tmp_path, kind):
+    load = plant_files.load_params if kind == "params" else gains_files.load_gains
+    doc = _params_doc() if kind == "params" else _gains_doc()
+    path = tmp_path / f"{kind}.json"
+    for version, needle in ((99, "version 99"), ("2", "expected a version number"),
+                            (True, "expected a version number")):
+        path.write_text(json.dumps({**doc, "version": version}))
+        e = _error(load, path)
+        assert e.field == "version" and needle in str(e), str(e)
+    path.write_text(json.dumps({**doc, "format": "hydroarc.acceptance"}))
+    assert _error(load, path).field == "format"
+
+
+def test_gains_without_a_controller_are_refused_and_another_controller_is_noted(tmp_path):
+    doc = _gains_doc()
+    del doc["controller"]
+    path = tmp_path / "g.json"
+    path.write_text(json.dumps(doc))
+    e = _error(gains_files.load_gains, path)
+    assert e.field == "controller" and "missing" in str(e)
+    path.write_text(json.dumps(_gains_doc()))  # arc1 gains
+    note = gains_files.controller_note(path, "arc2")
+    assert "'arc1'" in note and "'arc2'" in note
+    assert gains_files.controller_note(path, "arc1") is None
+    # the CLI says it (stopped before the tuning: a missing --reference)
+    rc, _, err = check_guarantees(["tune", "--controller", "arc2", "--init", path,
+                                   "--reference", tmp_path / "missing.json",
+                                   "--out", tmp_path / "t"], tmp_path, inputs=[path])
+    assert rc == 2 and "note: --init" in err and "run as 'arc2'" in err
+
+
+@pytest.mark.parametrize("argv, needle", [
+    (["tune", "--payloads-kg", "0,,45"], "empty item"),
+    (["tune", "--payloads-kg", "0,45,"], "empty item"),
+    (["tune", "--payloads-kg", "0,0,0,45"], "given 3 times"),
+    (["tune", "--payloads-kg", "0,0.0"], "given 2 times"),
+    (["tune", "--heldout-payloads-kg", "7.5,7.5"], "given 2 times"),
+    (["tune", "--experiments", "fast-p2p,fast-p2p"], "given 2 times"),
+    (["tune", "--tune", "kp,,k2s"], "empty item"),
+    (["tune", "--bounds", "kp=1:40,kp=2:30"], "given twice"),
+    (["tune", "--pareto", "chatter=0.8,0.8"], "given 2 times"),
+    (["sweep", "--grid", "kp=5:10:2", "--payloads-kg", "0,0"], "given 2 times"),
+    (["sweep", "--grid", "kp=5:10:2", "--experiments", "sine,,fast-p2p"], "empty item"),
+    (["compare", "--controllers", "arc1,arc1"], "given 2 times"),
+    (["identify", "LOGS", "--fit-valve", "--no-fit-valve"], "contradicts --fit-valve"),
+    (["tune", "--devices", "100000"], "--devices"),
+    (["simulate", "--duration", "0.02", "--out", "/"], "system folder /"),
+    (["simulate", "--duration", "0.02", "--out", "/etc/hydroarc"], "system folder"),
+    (["export", "GAINS", "--force", "--format", "json", "--out", "/usr/gains.json"],
+     "system folder /usr"),
+])
+def test_list_flags_contradictions_devices_and_system_folders_exit_2(tmp_path, argv, needle):
+    gains = tmp_path / "g.json"
+    gains.write_text(json.dumps(_gains_doc()))
+    argv = [{"LOGS": data_path("logs"), "GAINS": gains}.get(a, a) for a in argv]
+    if "--out" not in argv:
+        argv += ["--out", tmp_path / "out"]
+    rc, _, err = check_guarantees(argv, tmp_path, inputs=[gains])
+    assert rc == 2 and needle in err, err

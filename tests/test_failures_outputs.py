@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import subprocess
 import sys
 import tempfile
@@ -259,20 +260,18 @@ def _finish_claim(folder, write, rc=0, crashed=False, **kw):
 
 def test_manifest_lists_the_files_and_a_rerun_removes_its_own_stale_ones(tmp_path):
     out = tmp_path / "o"
-    _finish_claim(out, {"a.csv": "1", "heatmap_kp_k2s.png": "x", "sub/b.txt": "2"},
-                  patterns=("heatmap_*.png",))
+    _finish_claim(out, {"a.csv": "1", "heatmap_kp_k2s.png": "x", "sub/b.txt": "2"})
     doc = json.loads((out / outputs.MANIFEST_NAME).read_text())
     entry = doc["runs"]["hydroarc test"]
     assert sorted(f["path"] for f in entry["files"]) == ["a.csv", "heatmap_kp_k2s.png", "sub/b.txt"]
     assert entry["complete"] and entry["exit_code"] == 0
     (out / "heatmap_old.png").write_text("from a run before manifests")
     (out / "mine.txt").write_text("the user's file")
-    removed = _finish_claim(out, {"a.csv": "3", "heatmap_kp_k3s.png": "y"},
-                            patterns=("heatmap_*.png",))
-    assert sorted(Path(p).name for p in removed) == ["b.txt", "heatmap_kp_k2s.png",
-                                                     "heatmap_old.png"]
+    removed = _finish_claim(out, {"a.csv": "3", "heatmap_kp_k3s.png": "y"})
+    assert sorted(Path(p).name for p in removed) == ["b.txt", "heatmap_kp_k2s.png"]
+    # files the manifest does not list are not this command's, whatever their names
     assert sorted(p.name for p in out.rglob("*") if p.is_file()) == [
-        "a.csv", "heatmap_kp_k3s.png", outputs.MANIFEST_NAME, "mine.txt"]
+        "a.csv", "heatmap_kp_k3s.png", "heatmap_old.png", outputs.MANIFEST_NAME, "mine.txt"]
 
 
 def test_stale_cleanup_spares_inputs_and_crashes(tmp_path):
@@ -306,14 +305,44 @@ def test_identify_report_rerun_removes_figures_of_dropped_logs(tmp_path):
     first = {p.name for p in rep.glob("fit_*.png")}
     assert len(first) == 6 and (rep / outputs.MANIFEST_NAME).is_file()
     keep = sorted(logs.glob("*.csv"))[::2]
+    mine = rep / "fit_my_overview.png"  # the user's figure, named like the report's
+    mine.write_bytes(b"the user's own figure")
     rc, _, err = check_guarantees(["identify", *keep, "--static-only", "--quiet", "--out",
                                    tmp_path / "p.json", "--report", rep], tmp_path)
     assert rc in (0, 1), err
-    second = {p.name for p in rep.glob("fit_*.png")}
+    second = {p.name for p in rep.glob("fit_*.png")} - {mine.name}
     assert second and second < first and "removed stale" in err
+    assert mine.read_bytes() == b"the user's own figure" and mine.name not in err
 
 
 def test_a_crash_before_any_file_leaves_no_new_folder(tmp_path):
     out = tmp_path / "new" / "run"
     _finish_claim(out, {}, rc=1, crashed=True)
     assert not (tmp_path / "new").exists()
+
+
+@pytest.mark.parametrize("sig, rc, word", [(signal.SIGTERM, 143, "terminated (SIGTERM)"),
+                                           (signal.SIGINT, 130, "interrupted")])
+def test_sigterm_during_tune_is_handled_like_ctrl_c(tmp_path, monkeypatch, capsys, sig, rc,
+                                                    word):
+    """A tuning stopped by SIGTERM (or Ctrl-C) says so, keeps its checkpoint for --resume,
+    marks the manifest interrupted and releases the folder lock."""
+    from hydroarc.cli import main
+
+    out = tmp_path / "run"
+
+    def stopped(*a, **k):
+        (out / "checkpoint.json").write_text("{}")  # what the search saved so far
+        os.kill(os.getpid(), sig)
+        time.sleep(5)  # the handler raises before this returns
+        raise AssertionError("the signal was not handled")
+
+    monkeypatch.setattr(tune_mod, "run_tuning", stopped)
+    assert main(["tune", "--quiet", "--out", str(out)]) == rc
+    err = capsys.readouterr().err
+    assert word in err and "--resume" in err and "unexpected" not in err
+    assert (out / "checkpoint.json").is_file() and not (out / outputs.LOCK_NAME).exists()
+    entry = json.loads((out / outputs.MANIFEST_NAME).read_text())["runs"]["hydroarc tune"]
+    assert entry["complete"] is False and entry["exit_code"] == rc
+    assert entry["interrupted"] == signal.Signals(sig).name
+    assert signal.getsignal(signal.SIGTERM) is not None  # the handler was put back

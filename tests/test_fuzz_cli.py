@@ -250,6 +250,54 @@ def test_fuzz_forged_validated_files(box, op, factor, fmt, data):
             in text, text[:400]
 
 
+# -- repeated and empty list items ---------------------------------------------------------------
+
+#: List flags and a valid item pool for each: (command and its required arguments, flag, items).
+LIST_FLAGS = (
+    (["tune"], "--payloads-kg", ["0", "7.5", "15", "45", "0.0", "15.0"]),
+    (["tune"], "--heldout-payloads-kg", ["0", "22.5", "45"]),
+    (["tune"], "--experiments", ["fast-p2p", "slow-p2p", "sine"]),
+    (["tune"], "--tune", ["kp", "k2s", "k3s", "gamma1"]),
+    (["tune"], "--bounds", ["kp=1:40", "k2s=2:30", "kp=3:50"]),
+    (["tune"], "--pareto", ["chatter=0.8", "0.9", "1.2"]),
+    (["sweep", "--grid", "kp=5:10:2"], "--payloads-kg", ["0", "15", "45"]),
+    (["sweep", "--grid", "kp=5:10:2"], "--experiments", ["fast-p2p", "sine"]),
+    (["compare"], "--controllers", ["arc1", "arc2", "pid"]),
+)
+
+
+@st.composite
+def repeated_items(draw):
+    cmd, flag, pool = draw(st.sampled_from(LIST_FLAGS))
+    items = draw(st.lists(st.sampled_from(pool), min_size=1, max_size=5))
+    how = draw(st.sampled_from(["repeat", "empty", "leading", "trailing"]))
+    if how == "repeat":
+        items.insert(draw(st.integers(0, len(items))), draw(st.sampled_from(items)))
+    elif how == "empty":
+        items.insert(draw(st.integers(0, len(items))), "")
+    elif how == "leading":
+        items.insert(0, " ")
+    else:
+        items.append("")
+    return cmd, flag, ",".join(items), how
+
+
+@fuzz_settings(25)
+@given(case=repeated_items())
+def test_fuzz_repeated_and_empty_list_items(box, case):
+    """A list flag with an empty item or one given twice is exit 2 naming the flag (0,,45
+    became 0,45 and 0,0,0,45 weighed 0 kg three times)."""
+    cmd, flag, value, how = case
+    root = _fresh(box)
+    argv = [*cmd, flag, value, "--out", root / "out"]
+    rc, _, err = check_guarantees(argv, root)
+    _no_unexpected(rc, err, argv)
+    numeric = flag in ("--payloads-kg", "--heldout-payloads-kg")
+    # "0" and "0.0" are one payload: a numeric repeat is caught too
+    assert rc == 2, (argv, err)
+    assert flag in err or (numeric and "given" in err) or "--pareto" in err, err
+
+
 # -- CSV logs ---------------------------------------------------------------------------------------
 
 LOG_NAMES = ("ext_v010p00mmps.csv", "ret_v010p00mmps.csv")

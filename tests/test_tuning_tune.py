@@ -165,6 +165,11 @@ def test_cli_end_to_end(tmp_path, capsys, spec_file):
     assert main(TINY_CLI + ["--iterations", "4", "--accept", str(spec_file), "--out", str(out),
                             "--resume", "--no-plots"]) == 0
     assert json.loads((out / "gains.json").read_text())["provenance"]["iterations"] == 4
+    # resuming a finished run keeps its checkpoint: a later --resume still finds it
+    for _ in range(2):
+        assert main(TINY_CLI + ["--iterations", "4", "--accept", str(spec_file), "--out",
+                                str(out), "--resume", "--no-plots"]) == 0
+        assert (out / CHECKPOINT_FILE).is_file()
 
 
 def test_cli_pareto_pick_and_repick(tmp_path, capsys, spec_file):
@@ -183,6 +188,10 @@ def test_cli_pareto_pick_and_repick(tmp_path, capsys, spec_file):
                  "points/0/gains.json", "points/1/validation.json"):
         assert (out / name).is_file(), name
     assert "Pareto front of 2 CMA-ES searches" in err.out
+    # what is recorded is what ran: CMA-ES searches, whatever the default method
+    assert doc["provenance"]["optimiser"]["method"] == "cma"
+    ck = json.loads((out / "checkpoint.json").read_text())
+    assert ck["settings"]["optimiser"]["method"] == "cma"
     # re-pick on the finished front with only point 1 validated
     for p in doc["points"]:
         p["validated"] = p["on_front"] = p["index"] == 1
@@ -210,6 +219,8 @@ def test_cli_pareto_pick_and_repick(tmp_path, capsys, spec_file):
     (["--limits", "bogus=1"], "unknown limit"),
     (["--pareto", "chatter=1.0"], "at least two"),
     (["--pareto", "speed=1,2"], "unknown limit"),
+    (["--pareto", "--method", "adam"], "CMA-ES searches only"),
+    (["--pareto", "--method", "hybrid"], "CMA-ES searches only"),
     (["--pick", "fastest", "--pareto"], "unknown pick rule"),
     (["--pick", "min-error"], "no Pareto front"),
     (["--horizons", "fast-p2p=x"], "expected seconds or 'full'"),

@@ -50,7 +50,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from hydroarc_jax import jsonfiles, plant_files
+from hydroarc_jax import input_limits, jsonfiles, plant_files
 from hydroarc_jax.errors import InputError
 from hydroarc_jax.experiments import (
     EXPERIMENT_NAMES,
@@ -161,6 +161,11 @@ class AcceptanceSpec:
             duration_s=r.number(sc, "scenarios.duration_s", d.scenarios.duration_s,
                                 nullable=True, lo=0.0, strict=True),
         )
+        try:  # the CLI's limits: the absolute payload range (10x the rating), no repeats
+            input_limits.check_payloads(scen.payloads_kg, allow_outside=True,
+                                        field="scenarios.payloads_kg")
+        except InputError as e:
+            raise InputError(e.message, path, "scenarios.payloads_kg") from None
         st = r.section(doc, "standstill", set(Standstill.__dataclass_fields__))
         ds = d.standstill
         stand = Standstill(

@@ -125,12 +125,16 @@ def pareto_front(controller: str = "arc1", params=None, init_gains=None,
                  progress: bool = True, callback: Callable | None = None) -> ParetoResult:
     """K = len(sweep[1]) CMA-ES tunings, search k with ``Limits.<field> = sweep[1][k]``
     (``sweep[0]`` in :data:`SWEEPS`); every point validated held out. The other settings
-    are :func:`tuning.tune.run_tuning`'s (``optimiser.method`` is CMA-ES whatever it says:
-    the K searches share one population batch)."""
+    are :func:`tuning.tune.run_tuning`'s. The K searches are CMA-ES searches sharing one
+    population batch: ``optimiser.method`` must be ``"cma"`` (ValueError otherwise: a record
+    of another method would not be what ran)."""
     from .tune import (CHECKPOINT_FILE, Checkpointer, _fingerprint, reference_gains,
                        truth_config, validate_gains)
 
     t0 = time.perf_counter()
+    if optimiser.method != "cma":
+        raise ValueError(f"a Pareto front runs CMA-ES searches; method {optimiser.method!r} "
+                         "cannot be combined with it (use method 'cma')")
     kind, values = sweep[0], tuple(float(v) for v in sweep[1])
     if kind not in SWEEPS:
         raise ValueError(f"unknown Pareto sweep {kind!r}; valid: {', '.join(SWEEPS)}")

@@ -134,7 +134,7 @@ def parse_payloads(text: str, allow_outside: bool = False) -> tuple[list[float],
     """Parse ``0,15,30,45`` (kg). Returns (payloads, warnings); the checks are
     :func:`hydroarc_jax.input_limits.check_payloads`."""
     try:
-        vals = [float(t) for t in text.split(",") if t.strip()]
+        vals = [float(t) for t in input_limits.list_items(text, "--payloads-kg")]
     except ValueError:
         raise InputError(f"expected comma-separated numbers in kg, got {text!r}",
                          field="--payloads-kg") from None
