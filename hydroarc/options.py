@@ -103,14 +103,16 @@ def add_allow_payload(p):
 
 
 def parse_floats(text: str, flag: str) -> list:
-    """'1,2.5,3' -> [1.0, 2.5, 3.0]; InputError naming the flag if not finite numbers."""
+    """'1,2.5,3' -> [1.0, 2.5, 3.0]; InputError naming the flag if not finite numbers, for an
+    empty item or a value given twice."""
+    items = input_limits.list_items(text, flag)
     try:
-        vals = [float(v) for v in str(text).split(",") if v.strip() != ""]
+        vals = [float(v) for v in items]
     except ValueError:
         raise InputError(f"expected comma-separated numbers, got {text!r}", field=flag) from None
-    if not vals or not all(math.isfinite(v) for v in vals):
+    if not all(math.isfinite(v) for v in vals):
         raise InputError(f"expected finite comma-separated numbers, got {text!r}", field=flag)
-    return vals
+    return input_limits.check_distinct(vals, flag)
 
 
 def parse_payloads(text: str, allow_outside: bool, flag: str = "--payloads-kg",
@@ -128,12 +130,37 @@ def parse_payloads(text: str, allow_outside: bool, flag: str = "--payloads-kg",
 
 
 def parse_names(text: str, valid, flag: str) -> list:
-    names = [v.strip() for v in str(text).split(",") if v.strip()]
+    names = input_limits.list_items(text, flag)
     bad = [n for n in names if n not in valid]
-    if not names or bad:
+    if bad:
         raise InputError(f"unknown name(s) {bad or [text]}; valid: {', '.join(valid)}",
                          field=flag)
     return names
+
+
+def parse_experiments(text: str, flag: str) -> list:
+    """Experiment names: bundled, ``FILE.json[:NAME]`` or ``FILE.csv`` (InputError: exit 2)."""
+    from hydroarc_jax.experiments import EXPERIMENT_NAMES, is_experiment
+
+    names = [v.strip() for v in str(text).split(",") if v.strip()]
+    bad = [n for n in names if not is_experiment(n)]
+    if not names or bad:
+        raise InputError(f"unknown experiment(s) {bad or [text]}; valid: "
+                         f"{', '.join(EXPERIMENT_NAMES)}, FILE.json:NAME (an experiments "
+                         "file) or FILE.csv (time s, position m)", field=flag)
+    return names
+
+
+def experiment_name(text: str) -> str:
+    """argparse type: one experiment name (see :func:`parse_experiments`)."""
+    try:
+        return parse_experiments(text, "--experiment")[0] if "," not in text else _one(text)
+    except InputError as e:
+        raise argparse.ArgumentTypeError(e.message) from None
+
+
+def _one(text):
+    raise InputError(f"one experiment, not a list: {text!r}", field="--experiment")
 
 
 def positive_float(text):

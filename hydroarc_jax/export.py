@@ -41,9 +41,11 @@ from typing import NamedTuple
 import numpy as np
 
 from . import __version__, gains_files, jsonfiles, params_verdict, plant_files, seal
+from .axis import SWING_ARM
 from .controllers.registry import CONTROLLER_NAMES, gain_specs, is_arc
 from .controllers.scaling import SC3, SC4, scaled_model
 from .errors import InputError
+from .params import PlantParams
 from .reference import discretize, filter_matrices
 
 EXPORT_FORMAT = "hydroarc.export"
@@ -393,6 +395,10 @@ def export_entries(controller: str, gains, params, *, Ts: float = DEFAULT_TS,
     ]
     for name, unit, desc in _PLANT:
         out.append(E("plant", name, float(getattr(params, name)), unit, desc))
+    if "k4" in gain_specs(controller):  # a valve-aware law: its observer's valve model
+        out.append(E("plant", "valve_hz", float(params.valve_hz), "Hz",
+                     "nominal valve bandwidth the spool observer assumes"))
+    out += _axis_entries(params, E)
     if is_arc(controller):
         for name, v, unit, desc in scaled_constants(params):
             out.append(E("derived", name, float(v), unit, desc + " (scaled model, spec 2)"))
@@ -407,6 +413,67 @@ def export_entries(controller: str, gains, params, *, Ts: float = DEFAULT_TS,
         out.append(E("validation", "validation", validation, "",
                      "the validation gate's numbers, as recorded by the tuner"))
     return out
+
+
+def _axis_entries(params: PlantParams, E) -> list:
+    """The axis's structure (geometry kind, payload lever arm, gravity, a lever table as
+    its spline coefficients), for any axis but the paper's arm (whose export is as before)."""
+    axis = params.axis
+    if axis == SWING_ARM:
+        return []
+    out = [E("plant", "geometry", axis.kind, "-",
+             "q(x): swing_arm = the triangle a, b, L0; linear = x (J0 is the moving mass, kg); "
+             "table = the spline below; callable = a user's function")]
+    out.append(E("plant", "payload_arm", float(axis.lever), "m",
+                 "payload lever arm r: J1 = payload_kg r^2 (linear: 1, J1 = payload mass)"))
+    if axis.kind == "table":
+        s = axis.spline()
+        note = ("lever table: q(x) = c0 + c1 u + c2 u^2 + c3 u^3 + sum_k d_k max(u - knot_k, "
+                "0)^3, u = (x - lever_x0) / lever_span (rad)")
+        out += [E("plant", "lever_x0", float(s.x0), "m", note),
+                E("plant", "lever_span", float(s.span), "m", "see lever_x0"),
+                E("plant", "lever_c", [float(v) for v in s.c], "rad", "see lever_x0"),
+                E("plant", "lever_knots", [float(v) for v in s.knots], "-", "see lever_x0"),
+                E("plant", "lever_d", [float(v) for v in s.d], "rad", "see lever_x0")]
+    g = axis.gravity
+    if g is not None:
+        out += [E("plant", "gravity_angle0", float(g.angle0), "rad",
+                  "arm elevation at q = 0 (linear: the incline); elevation = angle0 + sense q"),
+                E("plant", "gravity_arm_mass", float(g.arm_mass), "kg",
+                  "arm mass (its weight is compensated by the ARC's model)"),
+                E("plant", "gravity_arm_com", float(g.arm_com), "m", "arm centre of mass"),
+                E("plant", "gravity_g", float(g.g), "m/s^2", "gravitational acceleration"),
+                E("plant", "gravity_sense", float(g.sense), "-",
+                  "+1: extending the rod raises the arm")]
+    return out
+
+
+#: The largest magnitude and the smallest non-zero one a C ``float`` holds: the generated
+#: controller's Makefile offers a float build (``-Werror=overflow``), and a value outside
+#: would not compile there, or would silently become inf or 0 on a float target.
+FLOAT_MAX = 3.4028234663852886e38
+FLOAT_TRUE_MIN = 2.0 ** -149
+
+
+def check_c_float_range(entries) -> None:
+    """Refuse (:class:`InputError` naming the entry) a number of ``entries`` that a C float
+    cannot hold: the C formats are compiled for float targets too."""
+    def bad(v):
+        return isinstance(v, float) and math.isfinite(v) and (
+            abs(v) > FLOAT_MAX or 0.0 < abs(v) < FLOAT_TRUE_MIN / 2)
+
+    for e in entries:
+        if e.section in ("provenance", "validation"):
+            continue
+        flat = e.value if isinstance(e.value, list) else [e.value]
+        flat = [x for row in flat for x in (row if isinstance(row, list) else [row])]
+        for v in flat:
+            if bad(v):
+                raise InputError(f"{v!r} does not fit a C float (|v| <= {FLOAT_MAX:.8g}, "
+                                 f"and not below {FLOAT_TRUE_MIN / 2:.3g} unless 0): the C "
+                                 f"exports build for float targets too (the generated "
+                                 f"Makefile's float build, -Werror=overflow), where it would "
+                                 f"not compile or become inf or 0", field=f"{e.section}.{e.name}")
 
 
 # -- rendering ---------------------------------------------------------------------------
@@ -542,10 +609,25 @@ def _c_value(v) -> str:
     raise ValueError(f"cannot write {v!r} to C")
 
 
-def c_macro_name(e: Entry) -> str:
-    prefix = {"meta": "", "gains": "", "adaptation": "", "scaling": "",
-              "reference_filter": "REF_", "plant": "PLANT_", "derived": "SCALED_"}[e.section]
-    return f"HYDROARC_{prefix}{e.name.upper()}"
+#: The one naming scheme of the constants of every C artifact (this module's c-header and
+#: the generated controller, whose Structured Text uses the same names without the
+#: ``HYDROARC_`` prefix): section prefix + upper-case name, then ``_i`` / ``_i_j`` for an
+#: element of a vector / matrix. The sections below ``derived`` hold what only the
+#: generated controller carries (its velocity estimator, measurement limits, status bits).
+CONSTANT_PREFIX = {"meta": "", "gains": "", "adaptation": "", "scaling": "",
+                   "reference_filter": "REF_", "plant": "PLANT_", "derived": "SCALED_",
+                   "sensor": "SENSOR_", "limits": "LIMIT_", "status": "STATUS_"}
+
+
+def constant_name(section: str, name: str, index=()) -> str:
+    """The schema's name (without ``HYDROARC_``) of ``name`` in ``section``, element
+    ``index`` (a tuple; empty for the whole quantity)."""
+    return (CONSTANT_PREFIX[section] + name.upper()
+            + "".join(f"_{int(i)}" for i in index))
+
+
+def c_macro_name(e: Entry, index=()) -> str:
+    return "HYDROARC_" + constant_name(e.section, e.name, index)
 
 
 def _flatten(prefix, v, out):
@@ -558,6 +640,44 @@ def _flatten(prefix, v, out):
     else:
         out.append((prefix, v))
     return out
+
+
+#: The gate's headline numbers a summary shows, where the validation record has them.
+_HEADLINE = ("validated", "loss_tuned", "loss_initial", "reasons")
+
+
+def validation_summary(validation) -> dict:
+    """What the C header and the CSV carry of the validation record (the record itself goes
+    to its own file, :func:`validation_record_path`): its sha256 (of the canonical JSON),
+    the fingerprint where the record has one (the seal's sha256 over everything the gate
+    judged, :mod:`hydroarc_jax.seal`), the gate's headline numbers (losses, the
+    acceptance verdict and how many criteria failed) and any other top-level number."""
+    out = {"record_sha256": jsonfiles.sha256_json(jsonfiles.to_jsonable(
+        validation, nonfinite_as_null=True))}
+    if not isinstance(validation, dict):
+        return out
+    seal_ = validation.get("seal")  # the gate's fingerprint of what it judged
+    if isinstance(seal_, dict) and isinstance(seal_.get("sha256"), str):
+        out["fingerprint"] = seal_["sha256"]
+    for k, v in validation.items():
+        if k in _HEADLINE or (isinstance(v, (int, float)) and not isinstance(v, bool)):
+            if isinstance(v, (int, float, str, bool)) or (k == "reasons" and isinstance(v, list)):
+                out[k] = "; ".join(map(str, v)) if isinstance(v, list) else v
+    acc = validation.get("acceptance")
+    if isinstance(acc, dict):
+        if isinstance(acc.get("passed"), bool):
+            out["acceptance_passed"] = acc["passed"]
+        if isinstance(acc.get("summary"), str):
+            out["acceptance_summary"] = acc["summary"]
+        if isinstance(acc.get("failed"), list):
+            out["acceptance_failed"] = len(acc["failed"])
+    return out
+
+
+def validation_record_path(out) -> Path:
+    """Where a file export's validation record goes: beside it, ``NAME.validation.json``."""
+    out = Path(out)
+    return out.with_name(out.stem + ".validation.json")
 
 
 def to_c_header(entries) -> str:
@@ -574,8 +694,8 @@ def to_c_header(entries) -> str:
     for key, v in _flatten("", next(e.value for e in entries if e.section == "provenance"), []):
         lines.append(f" * provenance {_c_comment(key)}: {_c_comment(v)}")
     val = [e.value for e in entries if e.section == "validation"]
-    if val:
-        for key, v in _flatten("", val[0], []):
+    if val:  # the summary; the record itself is a file of its own (validation_record_path)
+        for key, v in validation_summary(val[0]).items():
             lines.append(f" * validation {_c_comment(key)}: {_c_comment(v)}")
     lines += [" */", "#ifndef HYDROARC_EXPORT_H", "#define HYDROARC_EXPORT_H", ""]
     section = None
@@ -597,6 +717,10 @@ def to_c_header(entries) -> str:
                 lines.append(f"#define {name}_LEN {rows}")
         lines.append(f"/* {comment} */")
         lines.append(f"#define {name} {_c_value(v)}")
+        if isinstance(v, list):  # and element by element, the generated controller's names
+            for idx in np.ndindex(np.shape(v)):
+                x = v[idx[0]] if len(idx) == 1 else v[idx[0]][idx[1]]
+                lines.append(f"#define {c_macro_name(e, idx)} {_c_value(x)}")
     # A declaration, so that the header alone is not an empty translation unit (-pedantic).
     lines += ["", "enum hydroarc_export_info { HYDROARC_EXPORT_FORMAT_VERSION = 1 };", "",
               "#endif /* HYDROARC_EXPORT_H */", ""]
@@ -621,7 +745,8 @@ def to_csv(entries) -> str:
 
     for e in entries:
         if e.section in ("provenance", "validation"):
-            for key, v in _flatten("", e.value, []):
+            value = validation_summary(e.value) if e.section == "validation" else e.value
+            for key, v in _flatten("", value, []):
                 if isinstance(v, (list, tuple)):
                     v = json.dumps(jsonfiles.to_jsonable(v))
                 w.writerow([e.section, key, "", cell(v), "", ""])
@@ -660,10 +785,19 @@ def export_gains(gains_path, fmt: str, out=None, params_path=None, Ts: float | N
     if fmt not in FORMATS:
         raise InputError(f"unknown format {fmt!r}; valid: {', '.join(FORMATS)}",
                          field="--format")
-    text = render(build_export(gains_path, params_path, Ts, force), fmt)
+    entries = build_export(gains_path, params_path, Ts, force)
+    if fmt == "c-header":
+        check_c_float_range(entries)
+    text = render(entries, fmt)
     if out is not None:
         out = Path(out)
         if out.is_dir():
             raise InputError("is a folder; give a file name", path=out)
+        val = [e.value for e in entries if e.section == "validation"]
+        if val:  # the full record, beside the export (the header and CSV hold a summary)
+            jsonfiles.write_atomic(validation_record_path(out), jsonfiles.dumps(
+                {"format": "hydroarc.validation-record", "version": 1,
+                 "export": out.name, "summary": validation_summary(val[0]),
+                 "validation": val[0]}))
         jsonfiles.write_atomic(out, text)
     return text

@@ -13,7 +13,7 @@ import numpy as np
 from hydroarc_jax import input_limits
 from hydroarc_jax.controllers.registry import CONTROLLER_NAMES, gain_names, gain_specs
 from hydroarc_jax.errors import InputError
-from hydroarc_jax.experiments import EXPERIMENT_NAMES
+from hydroarc_jax.experiments import EXPERIMENT_NAMES, is_experiment
 from hydroarc_jax.params import PAYLOAD_RANGE_KG
 
 DEFAULT_PAYLOADS_KG = (0.0, 15.0, 30.0, 45.0)
@@ -134,7 +134,7 @@ def parse_payloads(text: str, allow_outside: bool = False) -> tuple[list[float],
     """Parse ``0,15,30,45`` (kg). Returns (payloads, warnings); the checks are
     :func:`hydroarc_jax.input_limits.check_payloads`."""
     try:
-        vals = [float(t) for t in text.split(",") if t.strip()]
+        vals = [float(t) for t in input_limits.list_items(text, "--payloads-kg")]
     except ValueError:
         raise InputError(f"expected comma-separated numbers in kg, got {text!r}",
                          field="--payloads-kg") from None
@@ -153,9 +153,9 @@ def check_experiments(names) -> list[str]:
     if not names:
         raise InputError("no experiments given", field="--experiments")
     for n in names:
-        if n not in EXPERIMENT_NAMES:
-            raise InputError(f"unknown experiment {n!r}; valid: {', '.join(EXPERIMENT_NAMES)}",
-                             field="--experiments")
+        if not is_experiment(n):
+            raise InputError(f"unknown experiment {n!r}; valid: {', '.join(EXPERIMENT_NAMES)}, "
+                             "FILE.json:NAME or FILE.csv", field="--experiments")
     return names
 
 
