@@ -67,6 +67,9 @@ def previous_package(dest: Path, commit: str) -> Path:
     for name in ("logs.py", "csvblock.py", "units.py"):
         text = subprocess.run(["git", "show", f"{commit}:identification/{name}"], cwd=ROOT,
                               check=True, capture_output=True, text=True).stdout
+        # the core's error type moved (hydroarc_jax.io -> hydroarc_jax.errors) since then
+        text = text.replace("from hydroarc_jax.io import InputError",
+                            "from hydroarc_jax.errors import InputError")
         (pkg / name).write_text(text)
     return dest
 
