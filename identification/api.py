@@ -31,7 +31,7 @@ import numpy as np
 
 from hydroarc_jax import jsonfiles, plant_files
 from hydroarc_jax.errors import InputError
-from hydroarc_jax.params import PlantParams
+from hydroarc_jax.params import NUMERIC_FIELDS, PlantParams
 from hydroarc_jax.plant import PlantConfig
 
 from . import dynamic_fit as dfit
@@ -254,9 +254,9 @@ def parse_fixes(items) -> dict:
             pairs.append((k.strip(), v.strip()))
     out = {}
     for k, v in pairs:
-        if k not in PlantParams._fields:
+        if k not in NUMERIC_FIELDS:
             raise InputError(f"--fix: unknown parameter {k!r}; valid names: "
-                             f"{', '.join(PlantParams._fields)}", field=k)
+                             f"{', '.join(NUMERIC_FIELDS)}", field=k)
         try:
             val = float(v)
         except (TypeError, ValueError):

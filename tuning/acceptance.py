@@ -58,7 +58,7 @@ from hydroarc_jax.experiments import (
     get_experiment,
     is_experiment,
 )
-from hydroarc_jax.params import PlantParams
+from hydroarc_jax.params import NUMERIC_FIELDS, PlantParams
 from hydroarc_jax.rollout import DIVERGED_CAUSES
 
 ACCEPTANCE_FORMAT = "hydroarc.acceptance"
@@ -341,7 +341,7 @@ class _Reader:
         v = self._list(obj, name)
         if not v:
             raise self.err("expected at least one perturbation ({} is the nominal plant)", name)
-        valid = set(PlantParams._fields) | {"kq"}
+        valid = set(NUMERIC_FIELDS) | {"kq"}
         out = []
         for i, p in enumerate(v):
             if not isinstance(p, Mapping):

@@ -563,13 +563,14 @@ def export_record(controller: str, gains, params: PlantParams, Ts: float,
     loop) and ``record``'s items (validated, forced, fingerprint, provenance and the
     validation gate's full record)."""
     from ..gains_files import gains_document
-    from ..plant_files import params_document
+    from ..plant_files import axis_document, params_document
 
     gains, Ts = _check_inputs(controller, gains, params, Ts, sensor_params)
     return {"format": RECORD_FORMAT, "version": 1, "controller": controller, "Ts": Ts,
             **record,
             "gains": gains_document(controller, gains)["gains"],
             "params": params_document(params)["params"],
+            **axis_document(params.axis),  # the geometry/gravity blocks (none: the paper's arm)
             "sensor_params": {k: float(v) for k, v in sensor_params._asdict().items()}}
 
 

@@ -38,7 +38,7 @@ from ..experiments import get_experiment
 from ..gains_files import gains_from_dict
 from ..params import SensorParams
 from ..plant import PlantConfig, X
-from ..plant_files import params_from_dict
+from ..plant_files import axis_from_doc, params_from_dict
 from .generate import RECORD_FILE, RECORD_FORMAT
 from .replay import record_closed_loop
 
@@ -136,7 +136,7 @@ def verify_c_export(folder, *, experiment: str = "fast-p2p", payload_kg: float =
     where = folder / RECORD_FILE
     controller, Ts = doc["controller"], float(doc["Ts"])
     gains = gains_from_dict(controller, doc["gains"], where)
-    params = params_from_dict(doc["params"], where)
+    params = params_from_dict(doc["params"], where, axis_from_doc(doc, where))
     sp = SensorParams(**{k: float(v) for k, v in doc["sensor_params"].items()})
     try:
         exp = get_experiment(experiment)
