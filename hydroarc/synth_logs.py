@@ -36,6 +36,22 @@ def _run_all(ctrl, truth, s0, x_refs, noise, sensor_params, config):
     return jax.vmap(one)(s0, x_refs, noise)
 
 
+#: What identification estimates: the nominal model of a synthetic test takes these from the
+#: bundled plant, not from the truth (the user's controller does not know them yet).
+UNKNOWN_TO_THE_MODEL = ("kq1", "kq2", "beta_e", "Fc", "Fs", "vs", "b_v", "valve_hz",
+                        "valve_offset", "Ctm", "Cem1", "Cem2")
+
+
+def nominal_model(truth: PlantParams) -> PlantParams:
+    """The model the synthetic tests' controller is designed on: the bundled plant for the
+    paper's arm; for another axis its own geometry, inertia and cylinder (known from the
+    drawings) with the bundled plant's values of what identification is about to estimate."""
+    bundled = plant_files.load_params()
+    if truth.axis == bundled.axis:
+        return bundled
+    return truth._replace(**{k: getattr(bundled, k) for k in UNKNOWN_TO_THE_MODEL})
+
+
 def simulate_runs(truth: PlantParams, runs, seed: int = 0, controller: str = "arc1",
                   gains=None, sensor_params: SensorParams = SensorParams(),
                   config: PlantConfig = PlantConfig(), Ts: float = 1e-3,
@@ -45,7 +61,7 @@ def simulate_runs(truth: PlantParams, runs, seed: int = 0, controller: str = "ar
     The controller is designed on ``model`` (default: the bundled plant, not the truth: the
     user's controller does not know the parameters that are about to be identified).
     """
-    model = model if model is not None else plant_files.load_params()
+    model = model if model is not None else nominal_model(truth)
     gains = gains if gains is not None else gains_files.load_gains(None, controller)[1]
     ctrl = make_controller(controller, gains.as_arrays(), model._replace(payload_kg=truth.payload_kg), Ts)
     n = int(round(max(r.duration for r in runs) / Ts))
