@@ -142,9 +142,9 @@ def parse_experiments(text: str, flag: str) -> list:
     """Experiment names: bundled, ``FILE.json[:NAME]`` or ``FILE.csv`` (InputError: exit 2)."""
     from hydroarc_jax.experiments import EXPERIMENT_NAMES, is_experiment
 
-    names = [v.strip() for v in str(text).split(",") if v.strip()]
+    names = input_limits.list_items(text, flag)
     bad = [n for n in names if not is_experiment(n)]
-    if not names or bad:
+    if bad:
         raise InputError(f"unknown experiment(s) {bad or [text]}; valid: "
                          f"{', '.join(EXPERIMENT_NAMES)}, FILE.json:NAME (an experiments "
                          "file) or FILE.csv (time s, position m)", field=flag)
