@@ -148,7 +148,8 @@ def summary(rows: list) -> str:
         by.setdefault(r["method"], []).append(r)
     out = ["| method | runs | validated | fast-p2p error change (mean; best, worst) | "
            "held-out objective change (mean) | wall s (mean; max) | held-out objective "
-           "per wall-second | load average (1 min, mean) |", "|---|---|---|---|---|---|---|---|"]
+           "per wall-second | per CPU-second | load average (1 min, mean) |",
+           "|---|---|---|---|---|---|---|---|---|"]
     for m, rs in by.items():
         n = len(rs)
         val = sum(r["validated"] for r in rs)
@@ -156,11 +157,12 @@ def summary(rows: list) -> str:
         obj = [(r["heldout_tuned"] / r["heldout_reference"] - 1) * 100 for r in rs]
         walls = [r["wall_s"] for r in rs]
         per_s = [(r["heldout_reference"] - r["heldout_tuned"]) / r["wall_s"] for r in rs]
+        per_cpu = [(r["heldout_reference"] - r["heldout_tuned"]) / r["cpu_s"] for r in rs]
         load = sum(r["loadavg"][0] for r in rs) / n
         out.append(f"| {m} | {n} | {val}/{n} ({100 * val / n:.0f} %) | "
                    f"{sum(fp) / n:+.1f} % ({min(fp):+.1f}, {max(fp):+.1f}) | "
                    f"{sum(obj) / n:+.1f} % | {sum(walls) / n:.0f}; {max(walls):.0f} | "
-                   f"{sum(per_s) / n:.5f} | {load:.1f} |")
+                   f"{sum(per_s) / n:.5f} | {sum(per_cpu) / n:.5f} | {load:.1f} |")
     return "\n".join(out)
 
 

@@ -48,7 +48,7 @@ class PipelineConfig:
     schedule_start: bool = True
     accept: str | None = None
     method: str = "cma"
-    iterations: int = 40
+    iterations: int = 30
     popsize: int = 12
     sigma0: float = 0.3
     cma_seed: int = 1

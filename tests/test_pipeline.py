@@ -23,8 +23,9 @@ def test_pipeline_bad_input_exits_2_and_writes_nothing(tmp_path, capsys):
 
 @pytest.mark.slow
 def test_the_demo_passes_the_gate(tmp_path):
-    """`make demo` as it runs (the bundled logs, the demo's tuning budget and the bundled
-    acceptance spec): the tuned gains must pass every criterion held out, and be exported."""
+    """`make demo` as it runs: the cold start from the paper's gains (start and reference)
+    on the plant identified from the bundled logs, the default budget and the bundled
+    acceptance spec: the tuned gains must pass every criterion held out, and be exported."""
     out = tmp_path / "p"
     rc = main(["pipeline", "--formats", "json,toml", "--out", str(out)])
     report = (out / "report.md").read_text()
@@ -47,3 +48,7 @@ def test_the_demo_passes_the_gate(tmp_path):
         tomllib.loads((out / "export" / "gains.toml").read_text())
     assert "## 4. Tuned against the reference gains" in report and "truth (synthetic logs)" in report
     assert "**Validated: True**" in report and "| hold_u_std |" in report
+    cfg = (out / "pipeline.toml").read_text()
+    paper = str(data_path("gains_arc_paper.json").resolve())
+    assert f'init = "{paper}"' in cfg and f'reference = "{paper}"' in cfg
+    assert "candidates = []" in cfg  # no hidden start
