@@ -25,7 +25,7 @@ def register(sub):
         "machine runs (--init; default: the controller's bundled gains, the paper's for "
         "ARC1), judge the gains with the acceptance gate against the gains the machine runs "
         "today (--reference; default: the start) on held-out payloads, unseen seeds, "
-        "full-length moves and the valve bandwidth -30/0/+30 %%, export validated gains for a "
+        "full-length moves and the valve bandwidth -30/0/+30 %, export validated gains for a "
         "real-time target, and compare tuned against reference gains. Writes OUT/report.md, "
         f"OUT/{CONFIG_FILE} (the settings the run used: --config repeats it) and each stage's "
         "files under OUT/identify, OUT/tune, OUT/export. Every option can come from a TOML "
@@ -75,8 +75,8 @@ def register(sub):
     p.add_argument("--horizons", metavar="EXP=S|full,...", default=None,
                    help="per-experiment horizons" + dflt(d.horizons))
     p.add_argument("--payloads-kg", default=None, metavar="KG,...",
-                   help="tuning payloads, comma-separated"
-                        + dflt(",".join(f"{v:g}" for v in d.payloads_kg)))
+                   help="tuning payloads, comma-separated (default: the acceptance spec's "
+                        "payload grid, the gate's: every cell it judges is trained on)")
     options.add_allow_payload(p)
     p.add_argument("--experiments", default=None,
                    help="tuning experiments" + dflt(",".join(d.experiments)))
