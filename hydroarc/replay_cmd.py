@@ -21,7 +21,6 @@ logged) / std(logged), RMS in SI) and DIR/replay_<log>.png (logged vs replayed p
 pressures and command). Exit 1 if a replay diverged, 2 on bad input."""
 
 FILES = ("replay.json",)
-PATTERNS = ("replay_*.png",)
 
 
 def register(sub) -> None:
@@ -60,8 +59,7 @@ def replay_main(args) -> int:
 
     assign_ids(logs)
     inputs = (*args.logs, args.params, args.gains, args.controller_params)
-    outputs.claim(prog, args.out, inputs=[i for i in inputs if i], files=FILES,
-                  patterns=PATTERNS, lock=False)
+    outputs.claim(prog, args.out, inputs=[i for i in inputs if i], files=FILES, lock=False)
     from hydroarc_jax.plots import save_figure
 
     from .replay import replay
