@@ -42,6 +42,7 @@ import numpy as np
 
 from . import __version__, gains_files, jsonfiles, params_verdict, plant_files, seal
 from .axis import SWING_ARM
+from .controllers.nominal import resolve_theta
 from .controllers.registry import CONTROLLER_NAMES, gain_specs, is_arc
 from .controllers.scaling import SC3, SC4, scaled_model
 from .errors import InputError
@@ -74,6 +75,10 @@ _PLANT = (
     ("A2", "m^2", "rod-side annulus area"),
     ("Vh1", "m^3", "cap-side chamber volume at x = 0 (with hoses)"),
     ("Vh2", "m^3", "rod-side chamber volume at x = 0 (with hoses)"),
+    ("beta_e", "Pa", "effective bulk modulus of the oil (theta3, theta4..6 scale with it)"),
+    ("Ctm", "m^3/(s Pa)", "internal (cross-piston) leakage coefficient"),
+    ("Cem1", "m^3/(s Pa)", "external leakage coefficient, chamber 1"),
+    ("Cem2", "m^3/(s Pa)", "external leakage coefficient, chamber 2"),
     ("kq1", "m^3/(s sqrt(Pa) V)", "valve flow gain, chamber 1"),
     ("kq2", "m^3/(s sqrt(Pa) V)", "valve flow gain, chamber 2"),
     ("Ps", "Pa", "supply pressure (gauge)"),
@@ -350,6 +355,9 @@ def export_entries(controller: str, gains, params, *, Ts: float = DEFAULT_TS,
         raise InputError(f"Ts must be a number of seconds > 0, got {Ts!r}", field="Ts_s")
     Ts = float(Ts)
     prov = provenance if provenance is not None else {}
+    # theta3..6 left to the plant (null in the gains file) become this plant's values: the
+    # target runs numbers, and they must be the ones the simulation ran
+    gains = resolve_theta(gains, params)
 
     E = Entry
     out = [
@@ -373,7 +381,8 @@ def export_entries(controller: str, gains, params, *, Ts: float = DEFAULT_TS,
             E("adaptation", "gamma", [float(v) for v in gains.gamma], "per theta unit",
               "diagonal adaptation rates Gamma; 0 freezes that estimate; " + _THETA_NOTE),
             E("adaptation", "theta0", [float(v) for v in gains.theta0], "per theta unit",
-              "initial estimates theta_hat(0)"),
+              "initial estimates theta_hat(0); theta3..6 the plant's nominal values unless "
+              "the gains file pins them (docs/gains_file.md)"),
             E("adaptation", "theta_min", [float(v) for v in gains.theta_min], "per theta unit",
               "projection lower bounds (Euler step of Gamma tau, then clip)"),
             E("adaptation", "theta_max", [float(v) for v in gains.theta_max], "per theta unit",

@@ -4,7 +4,10 @@ saving.
 A gains file::
 
     {"format": "hydroarc.gains", "version": 1, "controller": "arc1",
-     "gains": {"kp": 19, "k2s": 19, "k3s": 19, "gamma": [0.01, 0.15, 0, 0, 0, 0], ...}}
+     "gains": {"kp": 19, "k2s": 19, "k3s": 19, "gamma": [0.01, 0.15, 0, 0, 0, 0],
+               "theta0": [0.7, 0.0, null, null, null, null], ...}}
+
+(``null``: theta3..6 from the plant, docs/gains_file.md.)
 
 Every value is checked on load: a missing, unknown, negative or non-finite gain raises
 :class:`~hydroarc_jax.errors.InputError` naming the file and the field.
@@ -12,6 +15,7 @@ Every value is checked on load: a missing, unknown, negative or non-finite gain 
 
 from __future__ import annotations
 
+import math
 import os
 from pathlib import Path
 
@@ -20,8 +24,9 @@ import numpy as np
 from . import input_limits as limits
 from .controllers.registry import ARC_VECTOR_FIELDS, CONTROLLER_NAMES, CONTROLLERS, gain_specs
 from .errors import InputError, check_in_range, finite_number
+from .controllers.nominal import PLANT_THETA
 from .jsonfiles import check_format, data_path, dumps, read_json, write_atomic
-from .params import N_THETA
+from .params import FROM_PLANT, N_THETA
 
 GAINS_FORMAT = "hydroarc.gains"
 DEFAULT_GAINS_FILES = {name: c.default_gains_file for name, c in CONTROLLERS.items()}
@@ -53,10 +58,7 @@ def gains_from_dict(controller: str, values: dict, path="<dict>"):
         if name not in values:
             raise InputError("missing", path, name)
         if arc and name in ARC_VECTOR_FIELDS:
-            vec = values[name]
-            if not isinstance(vec, list) or len(vec) != N_THETA:
-                raise InputError(f"expected a list of {N_THETA} numbers", path, name)
-            out[name] = tuple(finite_number(v, path, f"{name}[{i}]") for i, v in enumerate(vec))
+            out[name] = _theta_vector(values[name], name, path)
             if name == "gamma" and min(out[name]) < 0:
                 raise InputError("adaptation rates must be >= 0", path, name)
         else:
@@ -76,12 +78,41 @@ def gains_from_dict(controller: str, values: dict, path="<dict>"):
     if arc:
         lo, hi, t0 = np.array(g.theta_min), np.array(g.theta_max), np.array(g.theta0)
         for i in range(N_THETA):
-            if not lo[i] <= t0[i] <= hi[i]:
+            # an entry from the plant (NaN) is checked when it meets the plant: its bounds
+            # are made to contain theta0 (controllers/nominal.py)
+            if lo[i] > hi[i]:
+                raise InputError(f"theta_min[{i}] = {lo[i]} exceeds theta_max[{i}] = {hi[i]}",
+                                 path, "theta_min")
+            if t0[i] < lo[i] or t0[i] > hi[i]:
                 raise InputError(f"theta0[{i}] = {t0[i]} is outside [theta_min, theta_max] = "
                                  f"[{lo[i]}, {hi[i]}]", path, "theta0")
         if lo[0] <= 0 or lo[2] <= 0:
             raise InputError("theta_min[0] and theta_min[2] must be > 0 (they divide)", path, "theta_min")
     return g
+
+
+def _theta_vector(vec, name, path) -> tuple:
+    """A length-6 ARC vector of a gains file. ``theta0``, ``theta_min`` and ``theta_max`` may
+    leave theta3..6 to the plant: ``null`` entries, or a list of 2 (theta1, theta2 only); in
+    memory those entries are :data:`~hydroarc_jax.params.FROM_PLANT` (NaN). ``gamma`` is
+    always 6 numbers."""
+    plant_ok = name != "gamma"
+    if not isinstance(vec, list) or not (len(vec) == N_THETA or (plant_ok and len(vec) == 2)):
+        what = (f"a list of {N_THETA} numbers (null, or a list of 2, leaves theta3..6 to the "
+                "plant)" if plant_ok else f"a list of {N_THETA} numbers")
+        raise InputError(f"expected {what}", path, name)
+    vec = list(vec) + [None] * (N_THETA - len(vec))
+    out = []
+    for i, v in enumerate(vec):
+        if v is None and plant_ok and i in PLANT_THETA:
+            out.append(FROM_PLANT)
+        elif v is None:
+            why = ("theta1 and theta2 have no plant value" if plant_ok
+                   else "adaptation rates have no plant value")
+            raise InputError(f"expected a number, got null ({why})", path, f"{name}[{i}]")
+        else:
+            out.append(finite_number(v, path, f"{name}[{i}]"))
+    return tuple(out)
 
 
 def load_gains(path=None, controller: str = "arc1"):
@@ -118,9 +149,19 @@ def controller_note(path, controller: str) -> str | None:
     return None
 
 
+def gains_values(gains) -> dict:
+    """The JSON-able ``gains`` mapping of a gains file: floats, vectors as lists, entries
+    "from the plant" (NaN) as ``null``."""
+    def num(v):
+        v = float(v)
+        return None if math.isnan(v) else v
+
+    return {k: ([num(x) for x in np.atleast_1d(v)] if np.ndim(v) else num(v))
+            for k, v in gains._asdict().items()}
+
+
 def gains_document(controller: str, gains, **extra) -> dict:
-    values = {k: (list(map(float, np.atleast_1d(v))) if np.ndim(v) else float(v))
-              for k, v in gains._asdict().items()}
+    values = gains_values(gains)
     doc = {"format": GAINS_FORMAT, "version": 1, "controller": controller, "gains": values}
     doc.update(extra)
     return doc

@@ -136,6 +136,10 @@ class SensorParams(NamedTuple):
 
 
 N_THETA = 6
+#: Marks an entry of theta0 / theta_min / theta_max "from the plant" (theta3..6 only; see
+#: ``hydroarc_jax.controllers.nominal``): NaN in memory, ``null`` in a gains file.
+FROM_PLANT = float("nan")
+_FROM_PLANT4 = (FROM_PLANT,) * 4
 
 
 def _as_arrays(gains) -> list:
@@ -150,15 +154,18 @@ class ArcGains(NamedTuple):
     ``gamma``, ``theta0``, ``theta_min`` and ``theta_max`` are length-6 vectors over
     (theta1 = 1/(1+J1/J0), theta2 = nominal disturbance, theta3 ~ bulk modulus x flow gain,
     theta4..6 leakages). A zero adaptation rate freezes that parameter at ``theta0``.
+    An entry NaN (:data:`FROM_PLANT`; ``null`` in a gains file) for theta3..6 is "from the
+    plant": the controller uses the nominal value of the plant it is built on, and bounds
+    around it (``hydroarc_jax.controllers.nominal``); the defaults leave all four to it.
     """
 
     kp: float = 19.0
     k2s: float = 19.0
     k3s: float = 19.0
     gamma: Vector = (0.01, 0.15, 0.0, 0.0, 0.0, 0.0)
-    theta0: Vector = (0.7, 0.0, 1.0, 0.0, 0.0, 0.0)
-    theta_min: Vector = (0.3, -0.1, 0.5, 0.0, 0.0, 0.0)
-    theta_max: Vector = (1.05, 0.1, 1.5, 1.0, 1.0, 1.0)
+    theta0: Vector = (0.7, 0.0) + _FROM_PLANT4
+    theta_min: Vector = (0.3, -0.1) + _FROM_PLANT4
+    theta_max: Vector = (1.05, 0.1) + _FROM_PLANT4
     w2: float = 1.0
     w3: float = 1.0
     wf: float = 50.0  # reference filter (s + wf)^3, rad/s
@@ -209,9 +216,9 @@ class ArcValveGains(NamedTuple):
     k2s: float = 19.0
     k3s: float = 19.0
     gamma: Vector = (0.01, 0.15, 0.0, 0.0, 0.0, 0.0)
-    theta0: Vector = (0.7, 0.0, 1.0, 0.0, 0.0, 0.0)
-    theta_min: Vector = (0.3, -0.1, 0.5, 0.0, 0.0, 0.0)
-    theta_max: Vector = (1.05, 0.1, 1.5, 1.0, 1.0, 1.0)
+    theta0: Vector = (0.7, 0.0) + _FROM_PLANT4
+    theta_min: Vector = (0.3, -0.1) + _FROM_PLANT4
+    theta_max: Vector = (1.05, 0.1) + _FROM_PLANT4
     w2: float = 1.0
     w3: float = 1.0
     wf: float = 50.0

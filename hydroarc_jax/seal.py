@@ -19,9 +19,7 @@ so a gains file read back from disk gives the same hashes as the pytree the gate
 
 from __future__ import annotations
 
-import numpy as np
-
-from . import __version__
+from . import __version__, gains_files
 from .errors import InputError
 from .jsonfiles import sha256_json, to_jsonable
 from .params import NUMERIC_FIELDS, PlantParams
@@ -31,9 +29,10 @@ SEAL_VERSION = 1
 
 
 def gain_values(gains) -> dict:
-    """{field: float or list of floats} of a gains pytree, as a gains file holds them."""
-    return {k: (list(map(float, np.atleast_1d(v))) if np.ndim(v) else float(v))
-            for k, v in gains._asdict().items()}
+    """{field: float or list of floats} of a gains pytree, as a gains file holds them (an
+    entry left to the plant, NaN in memory, as null: the plant values it resolves to are
+    components of their own)."""
+    return gains_files.gains_values(gains)
 
 
 def plant_values(params: PlantParams) -> dict:

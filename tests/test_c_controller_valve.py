@@ -27,7 +27,7 @@ import pytest
 from hydroarc_jax import gains_files, plant, sensors
 from hydroarc_jax.c_controller import CONTROLLERS, render_c_controller, write_c_controller
 from hydroarc_jax.c_controller.replay import record_closed_loop
-from hydroarc_jax.controllers import make_controller
+from hydroarc_jax.controllers import make_controller, resolve_theta
 from hydroarc_jax.experiments import get_experiment
 from hydroarc_jax.params import ArcValveGains
 from hydroarc_jax.plant import X
@@ -223,9 +223,10 @@ def test_closed_loop_double_and_float(setup, name):
 
 def test_header_has_every_gain_field_to_the_last_bit(setup):
     """The header is generic over the gains NamedTuple: every field of ArcValveGains (k4 and
-    deriv_hz included) is a macro with the gains file's value, exactly."""
+    deriv_hz included) is a macro with the gains file's value, exactly (theta3..6, which the
+    file leaves to the plant, with the plant's values)."""
     h = (setup["arc1v"]["dir"] / "hydroarc_controller.h").read_text()
-    g = setup["arc1v"]["gains"]
+    g = resolve_theta(setup["arc1v"]["gains"], PARAMS)
     for f in ArcValveGains._fields:
         v = np.asarray(getattr(g, f), dtype=float)
         names = [f.upper()] if v.ndim == 0 else [f"{f.upper()}_{i}" for i in range(v.size)]

@@ -14,6 +14,7 @@ from hypothesis.extra.numpy import arrays
 from hydroarc_jax import ArcGains, PlantConfig, PlantParams, SensorParams, design_model, plant
 from hydroarc_jax.controllers import SC3, make_controller
 from hydroarc_jax.controllers.arc import flow_gains, invert_load_flow, project, scaled_model
+from hydroarc_jax.controllers.nominal import theta_box
 from hydroarc_jax.experiments import get_experiment
 from hydroarc_jax.reference import discretize, filter_matrices, filter_sequence
 from hydroarc_jax.rollout import rollout_jit
@@ -42,9 +43,7 @@ theta_vec = arrays(np.float64, 6, elements=st.floats(-1e6, 1e6, **finite))
 @settings(max_examples=200, deadline=None)
 @given(tau=theta_vec, gamma=arrays(np.float64, 6, elements=st.floats(0.0, 1e3, **finite)))
 def test_projection_keeps_every_estimate_in_its_box(tau, gamma):
-    g = ArcGains()
-    lo, hi = np.array(g.theta_min), np.array(g.theta_max)
-    theta = np.array(g.theta0)
+    theta, lo, hi = theta_box(ArcGains(), PlantParams())  # theta3..6 from the plant
     for _ in range(5):  # arbitrary adaptation functions, several steps
         theta = np.asarray(project(theta + 1e-3 * gamma * tau, lo, hi))
         assert np.all(theta >= lo) and np.all(theta <= hi)

@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Mapping, Sequence
 
+from hydroarc_jax import gains_files
 from hydroarc_jax.experiments import get_experiment
 
 from .limits import Limits
@@ -288,8 +289,7 @@ def _describe_gains(g):
         return None
     if isinstance(g, (str, Path)):
         return str(g)
-    return {k: (list(map(float, v)) if hasattr(v, "__len__") else float(v))
-            for k, v in g._asdict().items()}
+    return gains_files.gains_values(g)
 
 
 __all__ = ["METHODS", "CHECKPOINT_FILE", "HELDOUT_PAYLOADS_KG", "TuningError", "ScenarioConfig", "OptimiserConfig", "CheckpointConfig",

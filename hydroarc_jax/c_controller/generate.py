@@ -43,6 +43,7 @@ from ..export import constant_name
 from ..controllers import SC3, SC4, controller_spec, make_controller
 from ..controllers.arc_valve import VALVE_VARIANTS
 from ..controllers.arc import scaled_model
+from ..controllers.nominal import resolve_theta
 from ..errors import InputError
 from ..gains_files import gains_from_dict
 from ..jsonfiles import write_atomic
@@ -124,6 +125,8 @@ def _check_inputs(controller, gains, params, Ts, sensor_params):
     if not isinstance(sensor_params, SensorParams):
         raise InputError(f"expected SensorParams, got {type(sensor_params).__name__}",
                          field="sensor_params")
+    # theta3..6 left to the plant become this plant's values (what the simulation runs)
+    gains = resolve_theta(gains, params)
     Ts = float(Ts)
     if not (math.isfinite(Ts) and Ts > 0):
         raise InputError(f"the sample time must be > 0, got {Ts!r}", field="Ts")

@@ -10,6 +10,7 @@ layers that only name controllers (the exports, the CLI's parsers) never start J
 """
 
 from ..lazy import lazy_exports
+from .nominal import nominal_theta, resolve_theta, theta_box
 from .registry import CONTROLLER_NAMES, CONTROLLERS, controller_spec, is_arc
 from .scaling import SC3, SC4
 
@@ -43,4 +44,4 @@ def make_controller(name: str, gains, model, Ts: float = 1e-3, geometry=None, **
 __all__ = ["ArcController", "ArcState", "ArcValveController", "ArcValveState", "PidController",
            "PidState", "classical_pid_gains", "VALVE_VARIANTS",
            "make_controller", "CONTROLLER_NAMES", "CONTROLLERS", "controller_spec", "is_arc",
-           "SC3", "SC4"]
+           "SC3", "SC4", "nominal_theta", "resolve_theta", "theta_box"]

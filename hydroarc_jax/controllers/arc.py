@@ -34,6 +34,7 @@ import jax.numpy as jnp
 from ..geometry import gravity_force, has_gravity, kinematics
 from ..numerics import safe_div, safe_sqrt
 from ..params import ArcGains, PlantParams
+from .nominal import theta_box
 from .scaling import SC3, SC4, ScaledModel, scaled_model  # noqa: F401  (re-exported)
 
 
@@ -75,7 +76,9 @@ class ArcController:
     (``variant="arc2"``: m0b frozen at its start value, pq = 0; the paper's [16]).
 
     ``gains`` are differentiable leaves; ``model`` is the nominal plant the design uses
-    (J0, areas, volumes, flow gains, supply; the payload is the unknown theta1).
+    (J0, areas, volumes, flow gains, supply; the payload is the unknown theta1). Entries of
+    theta0 / theta_min / theta_max for theta3..6 that the gains leave to the plant (NaN)
+    are this model's nominal values (:mod:`.nominal`).
     """
 
     gains: ArcGains
@@ -128,7 +131,7 @@ class ArcController:
 
     # -- interface ------------------------------------------------------------------------
     def init(self, y0) -> ArcState:
-        theta0 = jnp.asarray(self.gains.theta0, dtype=float)
+        theta0, _, _ = theta_box(self.gains, self.model, jnp)
         return ArcState(theta=theta0, m0b_fixed=self._m0b(y0[0]))
 
     def reference_init(self, state: ArcState, y0):
@@ -204,7 +207,8 @@ class ArcController:
         if "adaptation_sign" in self.ablate:
             tau = -tau
         rate = adaptation_schedule(xd1, g.gamma_hold, g.v_adapt) * jnp.asarray(g.gamma)
-        theta = project(th + self.Ts * rate * tau, g.theta_min, g.theta_max)
+        _, theta_min, theta_max = theta_box(g, self.model, jnp)
+        theta = project(th + self.Ts * rate * tau, theta_min, theta_max)
 
         diag = {"z1": z1, "z2": z2, "z3": z3, "alpha2dot_c": alpha2dot_c, "u_scaled": u}
         return u_V, ArcState(theta=theta, m0b_fixed=state.m0b_fixed), diag
