@@ -47,6 +47,21 @@ def _require_cma():
 
 
 @contextlib.contextmanager
+def _no_cma_files(cma):
+    """pycma's augmented Lagrangian creates its file loggers in its constructor, before
+    ``logging=False`` can switch them off, and each creates ``./outcmaes/`` in the working
+    folder (outside the run's output folder and its manifest): build it with pycma's own
+    silent logger (``cma.logger.LoggerDummy``, the switch pycma's source names for this)."""
+    handler = cma.constraints_handler
+    saved = handler._Logger
+    handler._Logger = cma.logger.LoggerDummy
+    try:
+        yield
+    finally:
+        handler._Logger = saved
+
+
+@contextlib.contextmanager
 def _rng(holder: dict):
     """Run with ``holder['state']`` as numpy's global generator state, then store it back
     and restore the caller's."""
@@ -95,7 +110,9 @@ def _new_search(cma, theta0, lo, hi, sigma0, popsize, seed, stds=None) -> _Searc
                                       opts)
         cfun = cma.ConstrainedFitnessAL(lambda x: table[np.asarray(x, dtype=float).tobytes()][0],
                                         lambda x: list(table[np.asarray(x, dtype=float).tobytes()][1]),
-                                        logging=False)
+                                        dimension=len(theta0), logging=False)
+        with _no_cma_files(cma):
+            cfun.al  # built now, without the file loggers (it would be built on first use)
     return _Search(es, cfun, holder, table, np.asarray(theta0, dtype=float))
 
 
