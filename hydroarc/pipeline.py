@@ -333,8 +333,6 @@ def run_pipeline(logs: Sequence | str | Path | None = None, out_dir: str | Path 
       config: the settings file or object the arguments above override.
     Returns a :class:`PipelineResult`; the summary is ``OUT/report.md``.
     """
-    from hydroarc_jax.plots import save_figure, tracking_figure
-    from hydroarc_jax.simulate import simulate
     from identification import identify
     from tuning.acceptance import AcceptanceSpec
     from tuning.tune import summary_lines, write_outputs
@@ -448,22 +446,13 @@ def run_pipeline(logs: Sequence | str | Path | None = None, out_dir: str | Path 
     # 4. tuned against the reference gains, on the identified plant, held-out cases
     t0 = time.perf_counter()
     _say(log, "[4/4] comparing tuned and reference gains on held-out cases")
-    params = plant_files.load_params(params_file)
-    ref_gains = res.reference_gains  # what the gate judged against, as the run resolved it
-    rows, figures = [], []
-    for exp, payload in report_cases:
-        runs, row = {}, {"experiment": exp, "payload_kg": payload}
-        # "initial": the gate's reference (the gains the machine runs today)
-        ref_ctrl = res.reference_controller or ctrl
-        for label, c, gains in (("initial", ref_ctrl, ref_gains), ("tuned", ctrl, res.gains)):
-            r = simulate(c, exp, payload, params=params, gains=gains, seed=1000)
-            runs[f"{c} {'reference' if label == 'initial' else label}"] = r.series
-            row[label] = r.summary
-        rows.append(row)
-        fig_path = out / f"compare_{exp}_{payload:g}kg.png"
-        save_figure(tracking_figure(runs, f"{exp}, {payload:g} kg: reference vs tuned {ctrl}"),
-                    fig_path)
-        figures.append(fig_path)
+    # "initial": the gate's reference (the gains the machine runs today, maybe of another
+    # controller), as the run resolved it
+    ref_ctrl = res.reference_controller or ctrl
+    rows, figures = compare_cases(
+        params_file, {"initial": (ref_ctrl, res.reference_gains, f"{ref_ctrl} reference"),
+                      "tuned": (ctrl, res.gains, f"{ctrl} tuned")},
+        report_cases, out, title=f"reference vs tuned {ctrl}")
     timings["compare"] = time.perf_counter() - t0
 
     result = PipelineResult(out_dir=out, params_file=params_file, gains_file=gains_file,
@@ -475,6 +464,38 @@ def run_pipeline(logs: Sequence | str | Path | None = None, out_dir: str | Path 
                                                             auto_why))
     _say(log, f"done: {result.report}")
     return result
+
+
+def compare_cases(params_file, runs: dict, cases, out_dir=None, seed: int = 1000,
+                  title: str | None = None) -> tuple:
+    """The pipeline's comparison: each (experiment, payload) of ``cases`` simulated for each
+    entry of ``runs`` ({label: (controller, gains, curve name)}) on the plant of
+    ``params_file`` (a path or a params document) *as the tuning and the gate ran it*: its
+    parameters and the structure of its model block (a second-order valve where identify
+    selected one). Returns (rows, figure paths): rows ``{"experiment", "payload_kg", label:
+    summary}``; with ``out_dir``, one tracking figure per case there
+    (``compare_EXP_PAYLOADkg.png``, titled ``title``, default the labels joined by "vs")."""
+    from hydroarc_jax.plots import save_figure, tracking_figure
+    from hydroarc_jax.simulate import simulate
+    from tuning.tune import truth_config
+
+    params, _, _ = plant_files.resolve_params(params_file)
+    config = truth_config(params_file)
+    rows, figures = [], []
+    for exp, payload in cases:
+        series, row = {}, {"experiment": exp, "payload_kg": payload}
+        for label, (controller, gains, name) in runs.items():
+            r = simulate(controller, exp, payload, params=params, gains=gains, seed=seed,
+                         config=config)
+            series[name] = r.series
+            row[label] = r.summary
+        rows.append(row)
+        if out_dir is not None:
+            fig_path = Path(out_dir) / f"compare_{exp}_{payload:g}kg.png"
+            what = title or " vs ".join(runs)
+            save_figure(tracking_figure(series, f"{exp}, {payload:g} kg: {what}"), fig_path)
+            figures.append(fig_path)
+    return rows, figures
 
 
 def stopped_markdown(result: PipelineResult, ident) -> str:

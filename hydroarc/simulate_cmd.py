@@ -172,12 +172,7 @@ def cmd_compare(args) -> int:
     input_limits.check_seed(args.seed)
     args.duration = input_limits.check_duration(args.duration)
     params = plant_files.load_params(args.params)
-    _status_warnings(args, prog)
-    order = plant_files.model_block(args.params).get("valve_order", 1) if args.params else 1
-    if order != 1:
-        print(f"{prog}: warning: {args.params} asks for a valve of order {order} "
-              "(model.valve_order); compare simulates the first-order valve at the file's "
-              "valve_hz (use hydroarc simulate for the identified structure)", file=sys.stderr)
+    config = _plant_config(args, prog)  # the file's structure (valve order), as simulate
     if params.payload_kg:
         print(f"{prog}: note: each case sets its own payload; payload_kg = "
               f"{params.payload_kg:g} kg of {args.params} is not used", file=sys.stderr)
@@ -216,7 +211,8 @@ def cmd_compare(args) -> int:
         bar.update()
 
     records, series = run_comparison(params, gains, seed=args.seed, duration=args.duration,
-                                     progress=progress, controllers=controllers, cases=cases)
+                                     progress=progress, controllers=controllers, cases=cases,
+                                     config=config)
     bar.close()
     out = Path(args.out)
     for (exp, payload), runs in series.items():

@@ -175,7 +175,9 @@ def cmd_sweep(args) -> int:
     settings = sweep.SweepConfig(payloads_kg=tuple(payloads), experiments=tuple(experiments),
                                  seeds=tuple(range(args.seeds)), duration=args.duration,
                                  chunk_size=args.chunk_size, rank_by=args.rank_by,
-                                 allow_payload_outside=args.allow_payload_outside)
+                                 allow_payload_outside=args.allow_payload_outside,
+                                 # the params file's structure (valve order), as simulate
+                                 config=plant_files.plant_config_from_params(args.params))
     res = sweep.sweep_grid(args.controller, grid, fixed, params=params, base_gains=base,
                            settings=settings, progress=True,
                            evaluate=dist.evaluate_points_distributed if args.distributed else None)

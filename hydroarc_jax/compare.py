@@ -56,12 +56,17 @@ def periodicity_MPa(series: dict, period_s: float, Ts: float = 1e-3) -> float:
 
 def run_comparison(params=None, gains: dict | None = None, seed: int = 0,
                    duration: float | None = None, cases=PAPER_CASES, progress=None,
-                   controllers=CONTROLLERS):
+                   controllers=CONTROLLERS, config=None):
     """Simulate each case for each controller of ``controllers`` (registry names, default
     :data:`CONTROLLERS`). ``gains`` maps controller -> gains (missing: its bundled defaults,
-    ``data/gains_arc1v.json`` for arc1v). Returns (records, series) with
+    ``data/gains_arc1v.json`` for arc1v). ``config``: the truth plant's structure (for a
+    params.json, ``plant_files.plant_config_from_params(path)``: its model block; None: the
+    default first-order valve). Returns (records, series) with
     series[(experiment, payload)][ctrl]."""
+    from .plant import PlantConfig
     from .simulate import simulate
+
+    config = config if config is not None else PlantConfig()
 
     controllers = check_controllers(controllers)
     gains = gains or {}
@@ -69,7 +74,7 @@ def run_comparison(params=None, gains: dict | None = None, seed: int = 0,
     for exp, payload in cases:
         for ctrl in controllers:
             res = simulate(ctrl, exp, payload, params=params, gains=gains.get(ctrl), seed=seed,
-                           duration=duration)
+                           duration=duration, config=config)
             rec = dict(res.summary)
             if exp == "sine":
                 rec["pressure_periodicity_MPa"] = periodicity_MPa(res.series, 4.0)

@@ -234,12 +234,21 @@ def save_params(path, params: PlantParams, **extra) -> None:
 
 
 def resolve_params(params=None) -> tuple:
-    """``(PlantParams, source, sha256)`` from a ``PlantParams``, a params.json path or None
-    (the bundled plant). The one place that turns "path or object" into parameters; the
-    sha256 is the file's, or that of the canonical document of in-memory parameters."""
+    """``(PlantParams, source, sha256)`` from a ``PlantParams``, a params.json path, a loaded
+    params document (a dict: its ``model`` block travels with it, see
+    :func:`plant_config_from_params`) or None (the bundled plant). The one place that turns
+    "path or object" into parameters; the sha256 is the file's, or that of the canonical
+    document of in-memory parameters (a document's own canonical form)."""
     if isinstance(params, PlantParams):
         doc = dumps(params_document(params)).encode()
         return params, "in-memory PlantParams", sha256_bytes(doc)
+    if isinstance(params, dict):
+        where = "<params document>"
+        if not isinstance(params.get("params"), dict):
+            raise InputError("missing the 'params' object", where, "params")
+        loaded = params_from_dict(params["params"], where)
+        model_block(params)  # validated here, before anything runs on it
+        return loaded, "in-memory params document", sha256_bytes(dumps(params).encode())
     path = Path(params) if params is not None else data_path(DEFAULT_PARAMS_FILE)
     loaded = load_params(path)
     source = str(path) if params is not None else "bundled default (data/plant_params.json)"

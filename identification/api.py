@@ -218,16 +218,23 @@ class IdentificationResult:
     held: dict = field(default_factory=dict)
     conditional_on: list = field(default_factory=list)
 
-    def save(self, path) -> None:
-        """Write params.json (atomic): the full parameter set, std_errors, the verdict
-        (``status``, ``reasons``), fit, provenance."""
+    def document(self) -> dict:
+        """The params.json document: the full parameter set, std_errors, the verdict
+        (``status``, ``reasons``), the selected ``model`` block (valve order), fit,
+        provenance. Stages that take params (``run_tuning``, ``check_params_status``) take
+        it in memory as they take the file, model block included."""
         # strict JSON: an interval or a fit statistic that is not finite becomes null
         clean = functools.partial(jsonfiles.to_jsonable, nonfinite_as_null=True)
-        plant_files.save_params(path, self.params, std_errors=self.std_errors, status=self.status,
-                                model=clean(self.fit.get("model", {})),
-                                reasons=list(self.reasons), intervals_95=clean(self.intervals),
-                                held=clean(self.held), conditional_on=list(self.conditional_on),
-                                fit=clean(self.fit), provenance=clean(self.provenance))
+        return plant_files.params_document(
+            self.params, std_errors=self.std_errors, status=self.status,
+            model=clean(self.fit.get("model", {})), reasons=list(self.reasons),
+            intervals_95=clean(self.intervals), held=clean(self.held),
+            conditional_on=list(self.conditional_on), fit=clean(self.fit),
+            provenance=clean(self.provenance))
+
+    def save(self, path) -> None:
+        """Write params.json (atomic): :meth:`document`."""
+        jsonfiles.write_atomic(path, jsonfiles.dumps(self.document()))
 
     def write_report(self, out_dir) -> Path:
         """report.md and its figures in ``out_dir``; returns the report path."""
