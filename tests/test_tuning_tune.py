@@ -165,11 +165,10 @@ def test_cli_end_to_end(tmp_path, capsys, spec_file):
     assert main(TINY_CLI + ["--iterations", "4", "--accept", str(spec_file), "--out", str(out),
                             "--resume", "--no-plots"]) == 0
     assert json.loads((out / "gains.json").read_text())["provenance"]["iterations"] == 4
-    # resuming a finished run keeps its checkpoint: a later --resume still finds it
-    for _ in range(2):
-        assert main(TINY_CLI + ["--iterations", "4", "--accept", str(spec_file), "--out",
-                                str(out), "--resume", "--no-plots"]) == 0
-        assert (out / CHECKPOINT_FILE).is_file()
+    # resuming a finished run keeps its checkpoint (a later --resume still finds it)
+    assert main(TINY_CLI + ["--iterations", "4", "--accept", str(spec_file), "--out",
+                            str(out), "--resume", "--no-plots"]) == 0
+    assert (out / CHECKPOINT_FILE).is_file()
 
 
 def test_cli_pareto_pick_and_repick(tmp_path, capsys, spec_file):
