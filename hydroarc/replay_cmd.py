@@ -16,7 +16,7 @@ well they fit: the check a commissioning engineer trusts. Each log needs the des
 (column xd, e.g. xd[mm]) beside t, x, p1, p2 and u; the controller (--controller, with
 --gains) tracks it on the plant of --params from the log's first measured state, with exact
 sensors and no restart (a free run, unlike identify's multiple-shooting figures, which restart
-every 0.5 s). Writes DIR/replay.json (per log and channel: NRMSE %% = 100 RMS(replayed -
+every 0.5 s). Writes DIR/replay.json (per log and channel: NRMSE % = 100 RMS(replayed -
 logged) / std(logged), RMS in SI) and DIR/replay_<log>.png (logged vs replayed position,
 pressures and command). Exit 1 if a replay diverged, 2 on bad input."""
 
