@@ -42,8 +42,16 @@ def _jax_batch(payloads, duration=None):
     return params, s0, x_ref, np.asarray(noise), np.asarray(series), m
 
 
-def test_numba_peer_reproduces_jax_trajectories_over_4s():
-    params, s0, x_ref, noise, series, m = _jax_batch(PAYLOADS)
+@pytest.fixture(scope="module")
+def jax4s():
+    """The JAX rollout of the three payloads over fast-p2p's 4 s, compiled and run once for
+    the three tests (a rollout is causal: its first n steps are those of the n-step run on
+    the first n inputs, so the shorter comparisons cut this one)."""
+    return _jax_batch(PAYLOADS)
+
+
+def test_numba_peer_reproduces_jax_trajectories_over_4s(jax4s):
+    params, s0, x_ref, noise, series, m = jax4s
     assert x_ref.shape[0] == 4000
     truth = [params._replace(payload_kg=p) for p in PAYLOADS]
     met, xs = numba_arc.run(truth, params, default_gains("arc1"), SensorParams(), s0, x_ref,
@@ -58,21 +66,25 @@ def test_numba_peer_reproduces_jax_trajectories_over_4s():
     assert np.all(met[:, 7] == -1) and not bool(np.any(m.diverged))
 
 
-def test_numba_peer_detects_a_changed_model():
+def test_numba_peer_detects_a_changed_model(jax4s):
     """The equality above is not vacuous: 1 % more bulk modulus moves x by far more."""
-    params, s0, x_ref, noise, series, _ = _jax_batch((0.0,), duration=1.0)
+    params, s0, x_ref, noise, series, _ = jax4s
+    n = 1000  # the first second, payload 0 kg
     truth = [params._replace(beta_e=params.beta_e * 1.01)]
-    _, xs = numba_arc.run(truth, params, default_gains("arc1"), SensorParams(), s0, x_ref,
-                          noise, record=True)
-    assert np.abs(xs - series[:, :, 1]).max() > 1e-7
+    _, xs = numba_arc.run(truth, params, default_gains("arc1"), SensorParams(), s0, x_ref[:n],
+                          np.ascontiguousarray(noise[:1, :n]), record=True)
+    assert np.abs(xs - series[:1, :n, 1]).max() > 1e-7
 
 
-def test_scipy_peer_matches_to_integrator_tolerance():
+def test_scipy_peer_matches_to_integrator_tolerance(jax4s):
     pytest.importorskip("scipy")
     from benchmarks.peers import scipy_arc
 
-    params, s0, x_ref, noise, series, _ = _jax_batch((15.0,), duration=0.3)
+    params, s0, x_ref, noise, series, _ = jax4s
+    n = 300  # 0.3 s, payload 15 kg
+    assert PAYLOADS[1] == 15.0
     xs, _, nfev = scipy_arc.simulate(params._replace(payload_kg=15.0), params,
-                                     default_gains("arc1"), SensorParams(), s0, x_ref, noise[0])
-    assert nfev >= 6 * x_ref.shape[0]  # at least one adaptive RK45 step per period
-    assert np.abs(xs - series[0, :, 1]).max() < 1e-7
+                                     default_gains("arc1"), SensorParams(), s0, x_ref[:n],
+                                     noise[1, :n])
+    assert nfev >= 6 * n  # at least one adaptive RK45 step per period
+    assert np.abs(xs - series[1, :n, 1]).max() < 1e-7

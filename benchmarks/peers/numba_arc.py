@@ -43,7 +43,14 @@ J1_PER_KG = 3.2
 
 
 def pack_plant(p: PlantParams) -> np.ndarray:
-    return np.array([float(v) for v in p], dtype=np.float64)
+    """The numeric fields at their PlantParams positions (the axis's slot holds NaN: the peer
+    models the paper's swing arm without gravity, and refuses another axis)."""
+    from hydroarc_jax.params import SWING_ARM
+
+    if p.axis != SWING_ARM:
+        raise ValueError(f"the numba peer models the paper's swing arm only, not {p.axis!r}")
+    return np.array([np.nan if f == "axis" else float(v) for f, v in zip(p._fields, p)],
+                    dtype=np.float64)
 
 
 def pack_sensors(sp: SensorParams) -> np.ndarray:
