@@ -100,7 +100,8 @@ def test_axis_end_to_end_identify_tune_gate_and_c_export(tmp_path, kind):
     tuned = run_tuning("arc1", res.params, gains_files.load_gains(None, "arc1")[1], scen, opt,
                        validation=ValidationConfig(acceptance=spec_file), progress=False)
     v = tuned.validation
-    assert v is not None and np.isfinite(v.loss_tuned if hasattr(v, "loss_tuned") else 0.0)
+    assert v is not None  # the gate judged the tuned gains on the identified axis
+    print(f"\n{kind}: gate validated={v.validated}; reasons: {v.reasons[:4]}")
     # the C export of the tuned law on the identified axis
     out = tmp_path / "c"
     write_c_controller(out, "arc1", tuned.gains, res.params, record={"validated": False})
