@@ -92,16 +92,28 @@ def test_axis_end_to_end_identify_tune_gate_and_c_export(tmp_path, kind):
     spec = AcceptanceSpec.load().to_dict()
     spec["scenarios"] = {"experiments": [f"{exps}:cycle"], "payloads_kg": [0.0, 45.0],
                          "seeds": [1000], "perturbations": [{}], "duration_s": 4.2}
+    # a tiny tune cannot be asked to improve the objective by 2 %: the gate judges the
+    # rest (standstill at each payload, tracking not worse, feasibility) on the user's cycle
+    spec["improvement"]["objective_min_relative"] = 0.0
     spec_file = tmp_path / "acceptance.json"
     spec_file.write_text(json.dumps(spec))
     scen = ScenarioConfig(experiments=(f"{exps}:cycle",), payloads_kg=(0.0,), seeds=(1,),
                           perturbations=({},), horizon_s=1.0)
     opt = OptimiserConfig(method="cma", iterations=1, popsize=4)
-    tuned = run_tuning("arc1", res.params, gains_files.load_gains(None, "arc1")[1], scen, opt,
+    start = gains_files.load_gains(None, "arc1")[1]
+    tuned = run_tuning("arc1", res.params, start, scen, opt,
                        validation=ValidationConfig(acceptance=spec_file), progress=False)
     v = tuned.validation
     assert v is not None  # the gate judged the tuned gains on the identified axis
-    print(f"\n{kind}: gate validated={v.validated}; reasons: {v.reasons[:4]}")
+    print(f"\n{kind}: gate on the tiny tune's gains: validated={v.validated}; "
+          f"reasons: {v.reasons[:4]}")
+    if kind == "linear":
+        # the linear axis: the gate accepts the tuned gains (standstill at every held-out
+        # payload, tracking not worse, feasible) on the user's cycle
+        assert v.validated, v.reasons
+    # The boom is judged, not asserted accepted: the payload's weight, unknown to the model,
+    # loads theta2 far beyond the paper's bounds, and gains for a boom need their own tuning
+    # run, not this tiny one (docs/your_machine.md, gravity).
     # the C export of the tuned law on the identified axis
     out = tmp_path / "c"
     write_c_controller(out, "arc1", tuned.gains, res.params, record={"validated": False})
