@@ -156,7 +156,7 @@ def experiment_name(text: str) -> str:
     try:
         return parse_experiments(text, "--experiment")[0] if "," not in text else _one(text)
     except InputError as e:
-        raise argparse.ArgumentTypeError(e.message) from None
+        raise argparse.ArgumentTypeError(str(e)) from None  # names the file and field
 
 
 def _one(text):
