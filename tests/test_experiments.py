@@ -102,3 +102,17 @@ def test_bad_experiments_name_the_field(tmp_path, bad, field):
     with pytest.raises(InputError) as e:
         get_experiment(str(f))
     assert e.value.field == field, str(e.value)
+
+
+@pytest.mark.parametrize("cmd", [["compare", "--experiments"], ["tune", "--experiments"],
+                                 ["sweep", "--grid", "kp=10:20:2", "--experiments"]])
+def test_every_command_resolves_user_experiment_names(tmp_path, cmd, capsys):
+    """A missing experiment of a user's file is bad input (exit 2, naming it) in every
+    command that takes experiments; nothing is written."""
+    from hydroarc.cli import main
+
+    f = _write(tmp_path, CYCLE)
+    out = tmp_path / "out"
+    assert main([*cmd, f"{f}:no-such", "--out", str(out)]) == 2
+    assert "no-such" in capsys.readouterr().err
+    assert not out.exists()
