@@ -193,8 +193,9 @@ def start_candidates(cfg: PipelineConfig) -> list:
 def tune_stage(cfg: PipelineConfig, params, out_dir=None, *, progress: bool = True,
                devices=None):
     """The pipeline's tuning and gate (:func:`tuning.tune.run_tuning`) with the settings of
-    ``cfg`` on the plant ``params`` (a params.json path or a ``PlantParams``); checkpoints
-    into ``out_dir`` (None: none). ``cfg`` must be resolved (``init`` and ``payloads_kg``
+    ``cfg`` on the plant ``params`` (a params.json path, a params document with its
+    ``model`` block, or a ``PlantParams``: the default structure); checkpoints into
+    ``out_dir`` (None: none). ``cfg`` must be resolved (``init`` and ``payloads_kg``
     set, as :func:`run_pipeline` writes them). Returns the :class:`~tuning.tune.TuneResult`."""
     from tuning.acceptance import AcceptanceSpec
     from tuning.config import CheckpointConfig, OptimiserConfig, ScenarioConfig, ValidationConfig
@@ -549,6 +550,17 @@ def pipeline_markdown(result: PipelineResult, ident, tune_res, figures, truth=No
             err = 100.0 * (value / truth[name] - 1.0) if truth[name] else float("nan")
             row += f" {truth[name]:.6g} | {err:+.2f} % |"
         lines.append(row)
+    from hydroarc_jax.controllers.nominal import nominal_theta
+
+    th3 = nominal_theta(ident.params)[0]
+    line = (f"\nThe controller's model compensation runs on this plant: nominal theta3 = "
+            f"beta_e kq1 Sc4 / (Vh1 sqrt(Sc3)) = {th3:.5g} (theta3..6 come from the plant "
+            "unless the gains file pins them: docs/gains_file.md)")
+    if truth:
+        import types
+
+        line += f"; the truth's {nominal_theta(types.SimpleNamespace(**truth))[0]:.5g}"
+    lines.append(line + ".")
     for w in getattr(ident, "warnings", []) or []:
         lines.append(f"\n> warning: {w}")
     from tuning.tune import summary_lines

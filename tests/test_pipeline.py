@@ -48,6 +48,14 @@ def test_the_demo_passes_the_gate(tmp_path):
         tomllib.loads((out / "export" / "gains.toml").read_text())
     assert "## 4. Tuned against the reference gains" in report and "truth (synthetic logs)" in report
     assert "**Validated: True**" in report and "| hold_u_std |" in report
+    # the identified plant reaches the controller and the export: its theta3, not 1.0
+    from hydroarc_jax import plant_files
+    from hydroarc_jax.controllers.nominal import nominal_theta
+
+    theta3 = nominal_theta(plant_files.load_params(out / "identify" / "params.json"))[0]
+    assert f"nominal theta3 = beta_e kq1 Sc4 / (Vh1 sqrt(Sc3)) = {theta3:.5g}" in report
+    assert "the truth's 0.88947" in report and abs(theta3 / 0.88947 - 1.0) < 0.05
+    assert exported["adaptation"]["theta0"][2] == theta3
     cfg = (out / "pipeline.toml").read_text()
     paper = str(data_path("gains_arc_paper.json").resolve())
     assert f'init = "{paper}"' in cfg and f'reference = "{paper}"' in cfg

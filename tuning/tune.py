@@ -490,9 +490,13 @@ def run_tuning(controller: str = "arc1", params: PlantParams | str | Path | None
     """Tune the gains of ``controller`` ('arc1', 'arc2', 'pid') and check them held out.
 
     Args:
-      params: a ``PlantParams``, a params.json path, or None for the bundled default plant
+      params: a ``PlantParams``, a params.json path, a loaded params document (a dict,
+        e.g. ``IdentificationResult.document()``), or None for the bundled default plant
         (the truth plant, with payload and perturbations applied per scenario, and the
-        nominal model the controller is built on).
+        nominal model the controller is built on: theta3..6 the gains leave to the plant
+        come from it). The structure (valve order, sub-steps) is the file's or the
+        document's ``model`` block; bare ``PlantParams`` carry none and get
+        :data:`TRUTH_CONFIG`.
       init_gains: a gains pytree, a gains.json path, or None for the bundled defaults.
       scenarios, optimiser, checkpoint, validation: see :mod:`tuning.config`.
       devices: the devices the batches are split over (default: the local devices; on CPU
