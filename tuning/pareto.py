@@ -149,7 +149,7 @@ def pareto_front(controller: str = "arc1", params=None, init_gains=None,
     base_limits = opt.limits
     if getattr(base_limits, SWEEPS[kind]) is None:
         base_limits = dataclasses.replace(base_limits, **{SWEEPS[kind]: values[0]})
-    reference, _ = reference_gains(validation, controller, space.base)
+    reference, _, _ = reference_gains(validation, controller, space.base)
     ref_for_limits = None if validation.reference_gains is None else reference
     problem = TuningProblem.create(controller, params, space, scenarios, opt.weights,
                                    opt.objective, base_limits, config=config, devices=devices,
