@@ -176,5 +176,31 @@ def register_pytree() -> None:
     Axis._registered = True
 
 
-if "jax" in sys.modules:  # JAX already loaded: register now (else geometry.py does)
+class _RegisterWhenJaxLoads:
+    """A post-import hook: this module must not import JAX (files are read and checked
+    without it), yet a PlantParams handed to ``jax.jit`` must find Axis registered whatever
+    was imported first. When ``jax`` is first imported, its loader's ``exec_module`` is
+    wrapped to register Axis right after JAX has loaded; the hook then removes itself."""
+
+    def find_spec(self, name, path=None, target=None):
+        if name != "jax":
+            return None
+        import importlib.util
+
+        sys.meta_path.remove(self)  # find the real spec without coming back here
+        spec = importlib.util.find_spec("jax")
+        if spec is not None and spec.loader is not None and hasattr(spec.loader, "exec_module"):
+            run = spec.loader.exec_module
+
+            def exec_module(module):
+                run(module)
+                register_pytree()
+
+            spec.loader.exec_module = exec_module
+        return spec
+
+
+if "jax" in sys.modules:  # JAX already loaded: register now
     register_pytree()
+elif not any(isinstance(f, _RegisterWhenJaxLoads) for f in sys.meta_path):
+    sys.meta_path.insert(0, _RegisterWhenJaxLoads())

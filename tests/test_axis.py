@@ -194,3 +194,15 @@ def test_linear_file_needs_no_triangle_and_bad_blocks_name_the_field(tmp_path):
     with pytest.raises(InputError) as e:
         io.load_params(f)
     assert e.value.field == "gravity.angle0_deg"
+
+
+def test_plant_params_jit_when_jax_is_imported_after_the_params():
+    """Axis is registered with JAX whichever is imported first (a fresh interpreter)."""
+    import subprocess
+    import sys
+
+    code = ("from hydroarc_jax.params import PlantParams\nimport jax\n"
+            "print(float(jax.jit(lambda p: p.J0 * 2)(PlantParams())))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=120)
+    assert out.returncode == 0 and out.stdout.strip() == "157.38", out.stderr[-500:]
