@@ -25,6 +25,7 @@ import numpy as np
 from numba import njit, prange
 
 from hydroarc_jax.params import ArcGains, PlantParams, SensorParams
+from hydroarc_jax.controllers.nominal import resolve_theta
 
 SC3 = 2.8085e6
 SC4 = 0.08588
@@ -58,8 +59,11 @@ def pack_sensors(sp: SensorParams) -> np.ndarray:
                      sp.bd_lowpass_hz], dtype=np.float64)
 
 
-def pack_gains(g: ArcGains):
-    """(scalars [kp, k2s, k3s, w2, w3], gamma, theta0, theta_min, theta_max) as float64."""
+def pack_gains(g: ArcGains, model: PlantParams):
+    """(scalars [kp, k2s, k3s, w2, w3], gamma, theta0, theta_min, theta_max) as float64, the
+    entries a gains file leaves to the plant (theta3..6) resolved on the controller's model
+    as the JAX controller resolves them."""
+    g = resolve_theta(g, model)
     g = ArcGains(*(np.asarray(v, dtype=np.float64) for v in g))
     return (np.array([g.kp, g.k2s, g.k3s, g.w2, g.w3], dtype=np.float64),
             g.gamma.copy(), g.theta0.copy(), g.theta_min.copy(), g.theta_max.copy())
@@ -409,7 +413,7 @@ def run(truth_batch, model: PlantParams, gains: ArcGains, sensor_params: SensorP
     """Convenience wrapper: ``truth_batch`` is a list of PlantParams (one per scenario),
     ``noise`` (B, T, 4). Returns (metrics (B, 8), x (B, T) or None)."""
     P = np.stack([pack_plant(p) for p in truth_batch])
-    gs, gamma, theta0, th_min, th_max = pack_gains(gains)
+    gs, gamma, theta0, th_min, th_max = pack_gains(gains, model)
     Ad, Bd, a3, b3 = reference_filter(float(gains.wf), Ts)
     met, xs = simulate_batch(P, pack_plant(model), pack_sensors(sensor_params), gs, gamma,
                              theta0, th_min, th_max, Ad, Bd, a3, b3,

@@ -30,7 +30,7 @@ def simulate(truth: PlantParams, model: PlantParams, gains: ArcGains,
     p = nb.pack_plant(truth)
     m = nb.pack_plant(model)
     sp = nb.pack_sensors(sensor_params)
-    gs, gamma, theta0, th_min, th_max = nb.pack_gains(gains)
+    gs, gamma, theta0, th_min, th_max = nb.pack_gains(gains, model)
     Ad, Bd, a3, b3 = nb.reference_filter(float(gains.wf), Ts)
     J = p[nb.iJ0] + nb.J1_PER_KG * p[nb.iPAY]
     deriv = nb._deriv.py_func
