@@ -18,6 +18,10 @@ class _TuningCalled(Exception):
 class _Ident:
     status, reasons, warnings, std_errors = "ok", [], [], {}
 
+    @property
+    def params(self):
+        return plant_files.load_params()
+
     def save(self, path):
         plant_files.save_params(path, plant_files.load_params())
 
