@@ -70,7 +70,9 @@ def test_two_devices_equal_one_device(tmp_path):
             continue
         # Not to the last bit since the sweep runs the core's scenario batch (every truth-plant
         # field a traced per-scenario leaf): XLA vectorises the two partitionings differently
-        # and moves some metrics by a few ulps (measured: at most 5e-14 relative).
-        np.testing.assert_allclose(two[k], one[k], rtol=1e-13, atol=0, err_msg=k)
+        # and moves some metrics by a few ulps, which the closed loop carries on: measured at
+        # most 1.4e-13 relative (p1_min) since the controller resolves theta3..6 from the
+        # plant inside its step. A shard mixed up or returning padding moves them by O(1).
+        np.testing.assert_allclose(two[k], one[k], rtol=2e-13, atol=0, err_msg=k)
     # The numbers are real rollouts (a test that could fail if a shard returned padding).
     assert np.all(one["max_error"] > 0) and len(np.unique(one["max_error"])) == one["max_error"].size
