@@ -18,6 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from hydroarc_jax.errors import InputError
+from hydroarc_jax.export import toml_value
 
 try:  # Python >= 3.11
     import tomllib as _toml
@@ -125,20 +126,8 @@ class PipelineConfig:
         for key, value in self.to_dict().items():
             if value is None:
                 continue
-            lines.append(f"{key} = {_toml_value(value)}")
+            lines.append(f"{key} = {toml_value(value)}")
         return "\n".join(lines) + "\n"
-
-
-def _toml_value(v) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, int):
-        return str(v)
-    if isinstance(v, float):
-        return repr(v)  # shortest repr: reads back bit for bit
-    if isinstance(v, str):
-        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
-    return "[" + ", ".join(_toml_value(x) for x in v) + "]"
 
 
 def _check(key: str, value, default, source):

@@ -518,10 +518,12 @@ _BARE_KEY = re.compile(r"^[A-Za-z0-9_-]+$")
 
 
 def _toml_key(k: str) -> str:
-    return k if _BARE_KEY.match(k) else _toml_value(k)
+    return k if _BARE_KEY.match(k) else toml_value(k)
 
 
-def _toml_value(v) -> str:
+def toml_value(v) -> str:
+    """One TOML value (bool, int, finite float read back bit for bit, string, list, inline
+    table; None items left out): the export's TOML and the pipeline's config file."""
     if isinstance(v, bool):
         return "true" if v else "false"
     if isinstance(v, int):
@@ -533,9 +535,9 @@ def _toml_value(v) -> str:
         # JSON leaves raw and TOML forbids.
         return json.dumps(v, ensure_ascii=False).replace("\x7f", "\\u007f")
     if isinstance(v, (list, tuple)):
-        return "[" + ", ".join(_toml_value(x) for x in v if x is not None) + "]"
+        return "[" + ", ".join(toml_value(x) for x in v if x is not None) + "]"
     if isinstance(v, dict):
-        return "{" + ", ".join(f"{_toml_key(str(k))} = {_toml_value(x)}" for k, x in v.items()
+        return "{" + ", ".join(f"{_toml_key(str(k))} = {toml_value(x)}" for k, x in v.items()
                                if x is not None) + "}"
     raise ValueError(f"cannot write {v!r} to TOML")
 
@@ -554,7 +556,7 @@ def _toml_table(lines, prefix, d: dict):
         elif isinstance(v, dict):
             subs.append((k, v))
         else:
-            lines.append(f"{_toml_key(str(k))} = {_toml_value(v)}")
+            lines.append(f"{_toml_key(str(k))} = {toml_value(v)}")
     for k, v in subs:
         lines.append("")
         lines.append(f"[{prefix}.{_toml_key(str(k))}]")
@@ -569,7 +571,7 @@ def to_toml(entries) -> str:
     lines = [f"# hydroarc_jax controller export ({meta['controller'].value}); generated, do "
              f"not edit. Units in the comments; SI unless marked scaled."]
     for e in by_section.pop("meta"):
-        lines.append(f"{e.name} = {_toml_value(e.value)}  # "
+        lines.append(f"{e.name} = {toml_value(e.value)}  # "
                      + _toml_comment(f"{e.unit + ': ' if e.unit else ''}{e.description}"))
     for section, items in by_section.items():
         lines.append("")
@@ -582,7 +584,7 @@ def to_toml(entries) -> str:
         lines.append(f"[{section}]")
         for e in items:
             lines.append(f"# {_toml_comment(e.description)}")
-            lines.append(f"{e.name} = {_toml_value(e.value)}"
+            lines.append(f"{e.name} = {toml_value(e.value)}"
                          + (f"  # {_toml_comment(e.unit)}" if e.unit else ""))
     return "\n".join(lines) + "\n"
 
